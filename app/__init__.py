@@ -1,0 +1,1 @@
+"""embody desktop app and command line."""

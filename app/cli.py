@@ -1,0 +1,171 @@
+"""The ``embody`` command: a thin layer over :mod:`facecore`.
+
+Every deliberate error becomes one line on stderr and a non-zero exit, never a traceback
+(``EMBODY_DEBUG=1`` shows the traceback of an unexpected one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import traceback
+
+EXIT_ERROR = 1
+EXIT_INTERNAL = 3
+
+
+class _ProgressBar:
+    """A tqdm bar on stderr fed by facecore's ``progress(fraction, message)`` callbacks."""
+
+    def __init__(self, title: str):
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=100, desc=title, file=sys.stderr, leave=False, bar_format="{desc} {percentage:3.0f}%|{bar}|")
+        self._title = title
+
+    def __call__(self, fraction: float, message: str) -> None:
+        self._bar.set_description_str(f"{self._title} ({message})", refresh=False)
+        self._bar.n = int(round(100 * fraction))
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _load_model(args):
+    import facecore
+
+    bar = _ProgressBar("building face model")
+    try:
+        return facecore.load_model(getattr(args, "model", None), progress=bar)
+    finally:
+        bar.close()
+
+
+def _command_build_model(args) -> int:
+    from facecore.model import cache_path, load_model, save_model
+
+    bar = _ProgressBar("building face model")
+    try:
+        model = load_model(n_faces=args.faces, faces_dir=args.source, progress=bar, rebuild=True)
+    finally:
+        bar.close()
+    target = save_model(model, args.output) if args.output else cache_path(model.key)
+    print(f"built a model of {model.n_faces} faces ({model.source}) -> {target}")
+    return 0
+
+
+def _command_blend(args) -> int:
+    import facecore
+    from facecore.blend import check_threshold
+
+    check_threshold(args.threshold)
+    facecore.meshio.check_output_path(args.output)
+    if not args.demo and (args.human is None or args.artistic is None):
+        raise facecore.ParameterError("give both --human and --artistic, or --demo for the embedded faces")
+    demo_human, demo_artistic = facecore.demo_faces()
+    human = facecore.load_face(args.human) if args.human else demo_human
+    artistic = facecore.load_face(args.artistic) if args.artistic else demo_artistic
+    for face, path in ((human, args.human), (artistic, args.artistic)):
+        if path:
+            facecore.reference.require_reference_topology(face, path)
+    model = _load_model(args)
+    blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode)
+    result = blend.at(args.threshold)
+    written = facecore.save_obj(result, args.output)
+    counts = blend.selection(args.threshold).transferred
+    detail = ", ".join(f"{name} {count}" for name, count in counts.items()) if args.mode == "ie" else args.mode
+    print(f"wrote {', '.join(str(p) for p in written)} (t={args.threshold:g}; transferred: {detail})")
+    return 0
+
+
+def _command_bench(args) -> int:
+    from facecore.bench import format_report, run_benchmark
+
+    model = _load_model(args)
+    report = run_benchmark(
+        model,
+        rounds=args.rounds,
+        build_faces=tuple(args.build_faces),
+        progress=None if args.json else (lambda message: print(f"... {message}", file=sys.stderr)),
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
+def _command_app(args) -> int:
+    from app.window import run
+
+    return run(human=args.human, artistic=args.artistic, threshold=args.threshold)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from facecore.blend import MODES
+    from facecore.model import DEFAULT_FACES
+
+    parser = argparse.ArgumentParser(
+        prog="embody",
+        description="Put a human's identity into an artistic face with one slider. "
+        "With no command, opens the window on the embedded demo faces.",
+    )
+    commands = parser.add_subparsers(dest="command")
+
+    build = commands.add_parser("build-model", help="build (and cache) the face model")
+    build.add_argument("--faces", type=int, default=DEFAULT_FACES, help=f"sampled humans (default {DEFAULT_FACES})")
+    build.add_argument("--from", dest="source", metavar="DIR", help="build from a folder of reference-topology meshes")
+    build.add_argument("-o", "--output", metavar="FILE", help="also write the model to FILE (.npz)")
+    build.set_defaults(run=_command_build_model)
+
+    blend = commands.add_parser("blend", help="write the identity-embodied face at one threshold")
+    blend.add_argument("--human", metavar="MESH", help="the human face (identity)")
+    blend.add_argument("--artistic", metavar="MESH", help="the artistic face (style)")
+    blend.add_argument("--demo", action="store_true", help="use the embedded demo faces for what is not given")
+    blend.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
+    blend.add_argument("--mode", choices=MODES, default="ie", help="ie (default), or the linear/transfer baselines")
+    blend.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
+    blend.set_defaults(run=_command_blend)
+
+    bench = commands.add_parser("bench", help="time the slider update, the model build and load")
+    bench.add_argument("--json", action="store_true", help="print the report as JSON")
+    bench.add_argument("--rounds", type=int, default=5, help="sweeps and jump rounds (default 5)")
+    bench.add_argument(
+        "--build-faces", type=int, nargs="*", default=[100, DEFAULT_FACES], help="dataset sizes whose build is timed"
+    )
+    bench.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    bench.set_defaults(run=_command_bench)
+
+    window = commands.add_parser("app", help="open the window (the default with no command)")
+    window.add_argument("--human", metavar="MESH")
+    window.add_argument("--artistic", metavar="MESH")
+    window.add_argument("-t", "--threshold", type=float, default=0.5)
+    window.set_defaults(run=_command_app)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from facecore.errors import EmbodyError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        args = parser.parse_args(["app", *(argv or [])])
+    try:
+        return args.run(args)
+    except EmbodyError as error:
+        print(f"embody: error: {error}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("embody: interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:  # the last guard: one line, not a traceback
+        if os.environ.get("EMBODY_DEBUG"):
+            traceback.print_exc()
+        print(f"embody: internal error: {type(error).__name__}: {error} (EMBODY_DEBUG=1 shows details)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""embody's core: put a human's identity into an artistic face, one threshold at a time.
+
+Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI build on it.
+
+>>> import facecore
+>>> model = facecore.load_model()                  # built and cached on first use
+>>> human, artistic = facecore.demo_faces()
+>>> blend = facecore.IdentityBlend(model, human, artistic)
+>>> result = blend.at(0.4)                          # a Face
+>>> facecore.save_obj(result, "character.obj")
+"""
+
+from .blend import MODES, IdentityBlend, Selection
+from .demo import demo_faces
+from .errors import (
+    DatasetError,
+    EmbodyError,
+    InputError,
+    MeshFileError,
+    ModelError,
+    NonFiniteError,
+    OutputError,
+    ParameterError,
+    TopologyError,
+)
+from .meshio import Face, load_face, save_obj
+from .model import FaceModel, build_model, load_model, save_model
+from .reference import Reference, load_reference
+
+__all__ = [
+    "MODES",
+    "DatasetError",
+    "EmbodyError",
+    "Face",
+    "FaceModel",
+    "IdentityBlend",
+    "InputError",
+    "MeshFileError",
+    "ModelError",
+    "NonFiniteError",
+    "OutputError",
+    "ParameterError",
+    "Reference",
+    "Selection",
+    "TopologyError",
+    "build_model",
+    "demo_faces",
+    "load_face",
+    "load_model",
+    "load_reference",
+    "save_model",
+    "save_obj",
+]

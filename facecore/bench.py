@@ -1,0 +1,197 @@
+"""``embody bench``: per-update timings of the slider, against a plain reference path, in one run.
+
+The plain path is what a straightforward implementation does on every slider event: float64
+basis, full recomputation of the blended feature vectors, NumPy-vectorised Rodrigues, a SciPy
+sparse right-hand side and SciPy's SuperLU solve.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
+
+from .blend import STAGES, IdentityBlend
+from .demo import demo_faces
+from .gradients import gradient_operator
+from .model import GEOMETRY_SPACES, FaceModel, build_model, read_model, save_model
+from .rotations import symmetric_to_matrix
+from .solve import CholeskyFactor
+
+SWEEP_STEPS = 200
+JUMPS = 200
+
+
+def _summary(seconds) -> dict:
+    values = np.asarray(seconds) * 1e3
+    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)), "n": len(values)}
+
+
+class PlainBlend:
+    """The reference path: identity engineering recomputed from scratch in float64 for every t."""
+
+    def __init__(self, blend: IdentityBlend):
+        model = blend.model
+        self.blend = blend
+        self.bases = {name: model.spaces[name].basis.astype(np.float64) for name in GEOMETRY_SPACES}
+        self.deltas = {name: h - c for name, (h, c) in blend.coefficients.items()}
+        sizes = [model.spaces[name].n_components for name in GEOMETRY_SPACES]
+        self.scores = np.split(blend.scores, np.cumsum(sizes)[:-1])
+        operator = gradient_operator(model.average, model.reference.faces)
+        areas = model.rest.areas
+        self.divergence = (operator.T @ sp.diags(np.repeat(areas, 3))).tocsr()
+        laplacian = (self.divergence @ operator).tocsc()
+        self.factor = CholeskyFactor(laplacian[1:, 1:], backend="superlu")
+        self.n = model.reference.n_faces
+
+    def vertices_at(self, t: float) -> np.ndarray:
+        vectors = []
+        for index, name in enumerate(GEOMETRY_SPACES):
+            chosen = self.scores[index] > t
+            base = self.blend.artistic_features.space(name)
+            vectors.append(base + self.deltas[name][chosen] @ self.bases[name][chosen])
+        omega = vectors[0].reshape(self.n, 3)
+        stretch = symmetric_to_matrix(vectors[1].reshape(self.n, 6))
+        angle = np.linalg.norm(omega, axis=1)
+        safe = np.where(angle > 1e-12, angle, 1.0)
+        axis = omega / safe[:, None]
+        cross = np.zeros((self.n, 3, 3))
+        cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+        cross -= cross.transpose(0, 2, 1)
+        rotation = (
+            np.eye(3)
+            + np.sin(angle)[:, None, None] * cross
+            + (1 - np.cos(angle))[:, None, None] * (cross @ cross)
+        )
+        gradients = rotation @ stretch
+        rhs = self.divergence @ gradients.transpose(0, 2, 1).reshape(-1, 3)
+        vertices = np.zeros((self.n_vertices, 3))
+        vertices[1:] = self.factor.solve(np.ascontiguousarray(rhs[1:]))
+        return vertices + (self.blend.centroid - vertices.mean(axis=0))
+
+    @property
+    def n_vertices(self) -> int:
+        return self.blend.model.reference.n_vertices
+
+
+def _timed_updates(function, thresholds, stages_of=None):
+    total, stages = [], {stage: [] for stage in STAGES}
+    for t in thresholds:
+        started = time.perf_counter()
+        function(t)
+        total.append(time.perf_counter() - started)
+        if stages_of is not None:
+            for stage, seconds in stages_of().items():
+                stages[stage].append(seconds)
+    return total, stages
+
+
+def run_benchmark(
+    model: FaceModel, *, rounds: int = 5, build_faces: tuple[int, ...] = (100,), seed: int = 0, progress=None
+) -> dict:
+    """Measure the slider update and the model's build, load and memory.
+
+    Parameters
+    ----------
+    model : FaceModel
+        The model the timings use.
+    rounds : int
+        Sweeps (t from 1 to 0 in 200 steps) and rounds of 200 random jumps, each.
+    build_faces : tuple of int
+        Dataset sizes whose model build is timed (fresh, not cached).
+    progress : callable(str), optional
+
+    Returns
+    -------
+    report : dict
+        Timings in milliseconds as median and p90, and the model figures.
+    """
+    say = progress or (lambda message: None)
+    human, artistic = demo_faces()
+    rng = np.random.default_rng(seed)
+    with threadpool_limits(limits=1):
+        blend = IdentityBlend(model, human, artistic)
+        plain = PlainBlend(blend)
+        sweep = np.linspace(1.0, 0.0, SWEEP_STEPS)
+        agreement = max(
+            float(np.abs(blend.vertices_at(t) - plain.vertices_at(t)).max()) for t in (1.0, 0.5, 0.1, 0.0)
+        )
+        say("slider sweeps")
+        core_sweep, core_stages, plain_sweep, jumps = [], {s: [] for s in STAGES}, [], []
+        for _ in range(rounds):
+            total, stages = _timed_updates(blend.vertices_at, sweep, lambda: blend.timings)
+            core_sweep += total
+            for stage in STAGES:
+                core_stages[stage] += stages[stage]
+            plain_sweep += _timed_updates(plain.vertices_at, sweep)[0]
+            jumps += _timed_updates(blend.vertices_at, rng.uniform(0.0, 1.0, JUMPS))[0]
+        rhs = np.ascontiguousarray(model.solver.right_hand_side(blend.features_at(0.5).gradients())[1:])
+        out = np.empty_like(rhs)
+        bare = []
+        for _ in range(rounds * SWEEP_STEPS):
+            started = time.perf_counter()
+            model.solver.factor.solve(rhs, out)
+            bare.append(time.perf_counter() - started)
+
+    report = {
+        "mesh": {"vertices": model.reference.n_vertices, "triangles": model.reference.n_faces},
+        "model": {"faces": model.n_faces, "memory_mb": model.memory_bytes / 1e6},
+        "sweep": _summary(core_sweep),
+        "sweep_stages": {stage: _summary(values) for stage, values in core_stages.items()},
+        "jumps": _summary(jumps),
+        "bare_back_substitution": _summary(bare),
+        "plain_reference_sweep": _summary(plain_sweep),
+        "plain_agreement_cm": agreement,
+    }
+    report["ratios"] = {
+        "sweep_over_bare": report["sweep"]["median_ms"] / report["bare_back_substitution"]["median_ms"],
+        "plain_over_sweep": report["plain_reference_sweep"]["median_ms"] / report["sweep"]["median_ms"],
+    }
+
+    say("cache load")
+    with tempfile.TemporaryDirectory() as folder:
+        path = save_model(model, Path(folder) / "model.npz")
+        loads = []
+        for _ in range(rounds):
+            started = time.perf_counter()
+            read_model(path)
+            loads.append(time.perf_counter() - started)
+        report["model"]["file_mb"] = path.stat().st_size / 1e6
+    report["model"]["cache_load"] = _summary(loads)
+
+    report["build_s"] = {}
+    for count in build_faces:
+        say(f"model build, {count} faces")
+        started = time.perf_counter()
+        build_model(count)
+        report["build_s"][str(count)] = time.perf_counter() - started
+    return report
+
+
+def format_report(report: dict) -> str:
+    """A readable table of :func:`run_benchmark`'s report."""
+
+    def row(label, summary):
+        return f"  {label:<34} median {summary['median_ms']:7.3f} ms   p90 {summary['p90_ms']:7.3f} ms"
+
+    lines = [
+        f"mesh: {report['mesh']['vertices']} vertices, {report['mesh']['triangles']} triangles; "
+        f"model of {report['model']['faces']} faces, {report['model']['memory_mb']:.0f} MB in memory, "
+        f"{report['model']['file_mb']:.0f} MB on disk",
+        "geometry update .at(t):",
+        row("slider sweep (1 -> 0, 200 steps)", report["sweep"]),
+        *[row(f"  {stage}", summary) for stage, summary in report["sweep_stages"].items()],
+        row("random jumps", report["jumps"]),
+        row("bare 3-column back-substitution", report["bare_back_substitution"]),
+        row("plain reference path (sweep)", report["plain_reference_sweep"]),
+        f"  sweep / bare back-substitution: {report['ratios']['sweep_over_bare']:.2f}x; "
+        f"plain / sweep: {report['ratios']['plain_over_sweep']:.1f}x "
+        f"(results agree to {report['plain_agreement_cm']:.1e} cm)",
+        row("cache load", report["model"]["cache_load"]),
+        *[f"  model build, {count} faces: {seconds:.2f} s" for count, seconds in report["build_s"].items()],
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,227 @@
+"""Identity engineering: the slider's blend of a human's identity into an artistic face.
+
+Per space (log R, S): project both faces, keep the artistic face's residue, score the human's
+coefficients by V²/v normalised to [0, 1] per space, and take coefficient i from the human where
+its score exceeds the threshold t. Because x_c = μ + φ V_c + r_c, the result is
+
+    x̃(t) = x_c + Σ_{i : s_i > t} (V_h,i − V_c,i) φ_i,
+
+so it depends on t only through how many coefficients, in descending score order, are taken.
+``IdentityBlend`` keeps the current feature vectors and, on a new t, adds or removes only the
+components whose selection changed, starting from the nearest of a few precomputed checkpoints
+when that is closer: a slider drag touches one or two components, a jump at most a handful.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ParameterError
+from .gradients import GeometryFeatures
+from .meshio import Face
+from .model import GEOMETRY_SPACES, FaceModel
+from .reference import require_reference_topology
+from .rotations import compose_gradients
+from .spaces import add_components
+
+MODES = ("ie", "linear", "transfer")
+CHECKPOINT_SPACING = 12
+STAGES = ("selection", "pca", "rotations", "rhs", "solve")
+
+
+def check_threshold(t: float) -> float:
+    """Validate a slider threshold in [0, 1]."""
+    try:
+        value = float(t)
+    except (TypeError, ValueError):
+        raise ParameterError(f"threshold must be a number in [0, 1], got {t!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise ParameterError(f"threshold must be in [0, 1], got {value:g}")
+    return value
+
+
+def normalised_scores(coefficients: np.ndarray, eigenvalues: np.ndarray) -> np.ndarray:
+    """Per-coefficient PPCA scores V²/v divided by their maximum (all zero if the maximum is 0)."""
+    scores = coefficients**2 / eigenvalues
+    top = scores.max(initial=0.0)
+    return scores / top if top > 0 else np.zeros_like(scores)
+
+
+@dataclass(frozen=True)
+class Selection:
+    """How many coefficients of each space the result takes from the human."""
+
+    transferred: dict[str, int]
+    total: dict[str, int]
+
+
+class IdentityBlend:
+    """The result face as a function of the slider threshold t, for one human and one artistic face.
+
+    Parameters
+    ----------
+    model : FaceModel
+    human, artistic : Face
+        Both in the reference topology.
+    mode : {"ie", "linear", "transfer"}
+        Identity engineering (the method), or the paper's baselines: linear interpolation of the
+        full feature vectors with α = 1 − t, and deformation transfer F̃ = F_h^(1−t) · F_c (the
+        human's gradient scaled in log R and S by 1 − t, so t = 0 is plain transfer).
+
+    Attributes
+    ----------
+    timings : dict of str to float
+        Seconds spent in each stage (``STAGES``) by the last ``at``.
+    """
+
+    def __init__(self, model: FaceModel, human: Face, artistic: Face, *, mode: str = "ie"):
+        if mode not in MODES:
+            raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        require_reference_topology(human)
+        require_reference_topology(artistic)
+        self.model, self.human, self.artistic, self.mode = model, human, artistic, mode
+        self.centroid = artistic.vertices.mean(axis=0)
+        self.human_features = model.features(human.vertices)
+        self.artistic_features = model.features(artistic.vertices)
+        self.timings = dict.fromkeys(STAGES, 0.0)
+        self._gradients = np.empty((model.reference.n_faces, 3, 3))
+        self._threshold = None
+        if mode == "ie":
+            self._prepare_identity_engineering()
+
+    def _prepare_identity_engineering(self) -> None:
+        repaired = self.model.repair(self.human_features)
+        self.coefficients = {}
+        scores, deltas, spaces, rows = [], [], [], []
+        for index, name in enumerate(GEOMETRY_SPACES):
+            space = self.model.spaces[name]
+            human = space.project(repaired.space(name))
+            artistic = space.project(self.artistic_features.space(name))
+            self.coefficients[name] = (human, artistic)
+            scores.append(normalised_scores(human, space.eigenvalues))
+            deltas.append(human - artistic)
+            spaces.append(np.full(space.n_components, index))
+            rows.append(np.arange(space.n_components))
+        scores = np.concatenate(scores)
+        order = np.argsort(-scores, kind="stable")
+        self.scores = scores
+        self._negated_scores = -scores[order]
+        self._order_space = np.concatenate(spaces)[order]
+        self._order_row = np.concatenate(rows)[order]
+        self._order_delta = np.concatenate(deltas)[order]
+        base = {name: self.artistic_features.space(name).copy() for name in GEOMETRY_SPACES}
+        self._checkpoints = {0: {name: v.copy() for name, v in base.items()}}
+        for start in range(0, len(order), CHECKPOINT_SPACING):
+            stop = min(start + CHECKPOINT_SPACING, len(order))
+            self._apply(base, start, stop, +1.0)
+            self._checkpoints[stop] = {name: v.copy() for name, v in base.items()}
+        self._current = {name: v.copy() for name, v in self._checkpoints[0].items()}
+        self._taken = 0
+
+    def _apply(self, vectors, start: int, stop: int, sign: float) -> None:
+        """Add (sign +1) or remove (−1) the components ranked [start, stop) to ``vectors``."""
+        if stop <= start:
+            return
+        ranks = slice(start, stop)
+        for index, name in enumerate(GEOMETRY_SPACES):
+            mine = self._order_space[ranks] == index
+            if mine.any():
+                add_components(
+                    vectors[name],
+                    self.model.spaces[name].basis,
+                    self._order_row[ranks][mine],
+                    sign * self._order_delta[ranks][mine],
+                )
+
+    def taken_count(self, t: float) -> int:
+        """Number of coefficients (all spaces) with score > t."""
+        return int(np.searchsorted(self._negated_scores, -check_threshold(t), side="left"))
+
+    def selection(self, t: float) -> Selection:
+        """Transferred coefficients per space at threshold t (identity-engineering mode)."""
+        total = {name: self.model.spaces[name].n_components for name in GEOMETRY_SPACES}
+        if self.mode != "ie":
+            return Selection(dict.fromkeys(GEOMETRY_SPACES, 0), total)
+        taken = self._order_space[: self.taken_count(t)]
+        return Selection({name: int((taken == i).sum()) for i, name in enumerate(GEOMETRY_SPACES)}, total)
+
+    def _ie_features(self, t: float) -> GeometryFeatures:
+        started = time.perf_counter()
+        target = int(np.searchsorted(self._negated_scores, -t, side="left"))
+        nearest = min(CHECKPOINT_SPACING * round(target / CHECKPOINT_SPACING), len(self._negated_scores))
+        if abs(nearest - target) < abs(self._taken - target):
+            for name, vector in self._checkpoints[nearest].items():
+                self._current[name][:] = vector
+            self._taken = nearest
+        picked = time.perf_counter()
+        if target > self._taken:
+            self._apply(self._current, self._taken, target, +1.0)
+        else:
+            self._apply(self._current, target, self._taken, -1.0)
+        self._taken = target
+        self.timings["selection"] = picked - started
+        self.timings["pca"] = time.perf_counter() - picked
+        n = self.model.reference.n_faces
+        return GeometryFeatures(self._current["logR"].reshape(n, 3), self._current["S"].reshape(n, 6))
+
+    def _baseline_gradients(self, t: float) -> np.ndarray:
+        human, artistic = self.human_features, self.artistic_features
+        if self.mode == "linear":
+            features = GeometryFeatures(
+                t * artistic.log_rotation + (1 - t) * human.log_rotation,
+                t * artistic.stretch + (1 - t) * human.stretch,
+            )
+            return features.gradients()
+        identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+        scaled = GeometryFeatures(
+            (1 - t) * human.log_rotation, identity + (1 - t) * (human.stretch - identity)
+        )
+        return scaled.gradients() @ artistic.gradients()
+
+    def full_features(self, t: float) -> GeometryFeatures:
+        """The identity-engineering features at t, recomputed from scratch (for checks)."""
+        taken = self.taken_count(t)
+        vectors = {name: self.artistic_features.space(name).copy() for name in GEOMETRY_SPACES}
+        self._apply(vectors, 0, taken, +1.0)
+        n = self.model.reference.n_faces
+        return GeometryFeatures(vectors["logR"].reshape(n, 3), vectors["S"].reshape(n, 6))
+
+    def features_at(self, t: float) -> GeometryFeatures:
+        """The blended features at t (identity-engineering mode), updated incrementally."""
+        return self._ie_features(check_threshold(t))
+
+    def vertices_at(self, t: float) -> np.ndarray:
+        """Result vertex positions (9409, 3) float64 at threshold t."""
+        t = check_threshold(t)
+        if self.mode == "ie":
+            features = self._ie_features(t)
+            started = time.perf_counter()
+            gradients = compose_gradients(features.log_rotation, features.stretch, self._gradients)
+        else:
+            self.timings["selection"] = self.timings["pca"] = 0.0
+            started = time.perf_counter()
+            gradients = self._baseline_gradients(t)
+        composed = time.perf_counter()
+        rhs = self.model.solver.right_hand_side(gradients)
+        assembled = time.perf_counter()
+        vertices = self.model.solver.back_substitute(rhs)
+        vertices += self.centroid - vertices.mean(axis=0)
+        self.timings["rotations"] = composed - started
+        self.timings["rhs"] = assembled - composed
+        self.timings["solve"] = time.perf_counter() - assembled
+        return vertices
+
+    def at(self, t: float) -> Face:
+        """The result face at threshold t ∈ [0, 1]: t = 1 is the artistic face, t = 0 the most identity."""
+        vertices = self.vertices_at(t)
+        return Face(
+            vertices=vertices,
+            faces=self.model.reference.faces,
+            uv=self.model.reference.uv,
+            texture=self.artistic.texture,
+            vertex_colors=self.artistic.vertex_colors,
+            name=f"{self.human.name} into {self.artistic.name} at t={t:g}",
+        )

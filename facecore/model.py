@@ -1,0 +1,353 @@
+"""The face model: dataset, average face, geometry spaces and the factored reconstruction system.
+
+Built once (seconds) and cached in the per-user cache folder as an ``.npz`` without pickle,
+keyed by a hash of everything it is built from; a stale or corrupt cache file is rebuilt.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import platformdirs
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import trimesh
+from threadpoolctl import threadpool_limits
+
+from .dataset import DATASET_SEED, folder_faces, sample_humans
+from .errors import ModelError
+from .gradients import GeometryFeatures, RestFrames
+from .reference import Reference, load_reference
+from .solve import PoissonSolver
+from .spaces import PCASpace, fit_pca
+
+MODEL_FORMAT = 1
+DEFAULT_FACES = 400
+N_COMPONENTS = 99
+GEOMETRY_SPACES = ("logR", "S")
+SPACE_WIDTH = {"logR": 3, "S": 6}
+TURNED_OVER_ANGLE = np.pi / 2
+"""A triangle whose rotation from the average face exceeds this has turned over (see ``repair``)."""
+
+Progress = Callable[[float, str], None]
+
+
+def _no_progress(fraction: float, message: str) -> None:
+    pass
+
+
+def triangle_laplacian(faces: np.ndarray) -> sp.csr_matrix:
+    """Graph Laplacian (T, T) of triangles sharing an edge."""
+    pairs = trimesh.graph.face_adjacency(faces)
+    count = len(faces)
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    adjacency = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, count))
+    return (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
+
+
+@dataclass(frozen=True, eq=False)
+class FaceModel:
+    """Everything the identity blend needs that does not depend on its inputs.
+
+    Attributes
+    ----------
+    reference : Reference
+    average : (9409, 3) float64
+        Vertex-wise mean of the dataset faces: the rest face of every gradient.
+    spaces : dict of str to PCASpace
+        ``"logR"`` over (3T,) log rotations and ``"S"`` over (6T,) stretches.
+    rest : RestFrames
+    solver : PoissonSolver
+        Cholesky-factored reconstruction system on the average face.
+    n_faces : int
+    source : str
+        What the dataset was: sampled (count and seed) or a folder.
+    key : str
+        Hash of the model's inputs (the cache key).
+    """
+
+    reference: Reference
+    average: np.ndarray
+    spaces: dict[str, PCASpace]
+    rest: RestFrames
+    solver: PoissonSolver
+    n_faces: int
+    source: str
+    key: str
+    laplacian: sp.csr_matrix = field(repr=False)
+
+    def features(self, vertices: np.ndarray) -> GeometryFeatures:
+        """Geometry features (log R, S) of a face in the reference topology, relative to the average."""
+        return GeometryFeatures.of_gradients(self.rest.gradients(vertices))
+
+    def repair(self, features: GeometryFeatures) -> GeometryFeatures:
+        """Replace turned-over triangles' features by a harmonic fill from their neighbours.
+
+        Sampled ICT faces fold a few tiny triangles over near the eye and mouth corners; their
+        rotations sit near π, where the log map's two branches are equally near and each face
+        lands on either. Such a value is noise to a linear space, so dataset faces and the
+        human are repaired before the PCA sees them (README, "Turned-over triangles").
+        """
+        bad = np.linalg.norm(features.log_rotation, axis=1) > TURNED_OVER_ANGLE
+        if not bad.any():
+            return features
+        good = ~bad
+        block = self.laplacian[bad][:, bad].tocsc()
+        coupling = self.laplacian[bad][:, good]
+        factor = spla.splu(block)
+        values = []
+        for array in (features.log_rotation, features.stretch):
+            fixed = array.copy()
+            fixed[bad] = factor.solve(-(coupling @ array[good]))
+            values.append(fixed)
+        return GeometryFeatures(*values)
+
+    def reconstruct(self, features: GeometryFeatures, centroid: np.ndarray) -> np.ndarray:
+        """Vertex positions (9409, 3) of features, centred at ``centroid``."""
+        return self.solver.solve(features.gradients(), centroid)
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held by the model's arrays (bases, means, rest frames, factor inputs)."""
+        total = self.average.nbytes + self.rest.inverse.nbytes + self.rest.areas.nbytes
+        for space in self.spaces.values():
+            total += space.mean.nbytes + space.basis.nbytes + space.weights.nbytes
+        total += self.solver.weighted_hat.nbytes + self.laplacian.data.nbytes * 3
+        return total
+
+
+def _inputs_key(reference: Reference, n_faces: int, seed: int, files: list[Path] | None) -> str:
+    description = {
+        "format": MODEL_FORMAT,
+        "reference": reference.digest,
+        "components": N_COMPONENTS,
+        "weighting": "area",
+        "repair": TURNED_OVER_ANGLE,
+    }
+    if files is None:
+        description.update(n_faces=n_faces, seed=seed)
+    else:
+        description["files"] = [[f.name, hashlib.sha256(f.read_bytes()).hexdigest()] for f in files]
+    return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
+
+
+def _assemble(reference, average, spaces, n_faces, source, key) -> FaceModel:
+    return FaceModel(
+        reference=reference,
+        average=average,
+        spaces=spaces,
+        rest=RestFrames.of(average, reference.faces),
+        solver=PoissonSolver(average, reference.faces),
+        n_faces=n_faces,
+        source=source,
+        key=key,
+        laplacian=triangle_laplacian(reference.faces),
+    )
+
+
+def build_model(
+    n_faces: int = DEFAULT_FACES,
+    *,
+    seed: int = DATASET_SEED,
+    faces_dir: str | Path | None = None,
+    progress: Progress | None = None,
+) -> FaceModel:
+    """Build a face model from sampled humans or from a folder of reference-topology meshes.
+
+    Parameters
+    ----------
+    n_faces : int
+        Number of sampled humans (ignored with ``faces_dir``).
+    seed : int
+        Seed of the sampled dataset.
+    faces_dir : path, optional
+        A folder of meshes in the reference topology to build from instead.
+    progress : callable(fraction, message), optional
+
+    Returns
+    -------
+    FaceModel
+    """
+    progress = progress or _no_progress
+    reference = load_reference()
+    if faces_dir is None:
+        if n_faces < N_COMPONENTS + 1:
+            raise ValueError(f"a sampled dataset needs at least {N_COMPONENTS + 1} faces")
+        faces = sample_humans(reference, n_faces, seed)
+        source = f"{n_faces} humans sampled from the ICT identity model (seed {seed})"
+        key = _inputs_key(reference, n_faces, seed, None)
+    else:
+        faces, files = folder_faces(reference, faces_dir)
+        n_faces = len(faces)
+        source = f"{n_faces} faces from {Path(faces_dir).resolve()}"
+        key = _inputs_key(reference, n_faces, seed, files)
+    progress(0.02, "dataset ready")
+
+    average = faces.mean(axis=0)
+    provisional = _assemble(reference, average, {}, n_faces, source, key)
+    logr = np.empty((n_faces, 3 * reference.n_faces))
+    stretch = np.empty((n_faces, 6 * reference.n_faces))
+    for index, vertices in enumerate(faces):
+        features = provisional.repair(provisional.features(vertices))
+        logr[index] = features.log_rotation.ravel()
+        stretch[index] = features.stretch.ravel()
+        if index % 20 == 0:
+            progress(0.05 + 0.6 * index / n_faces, f"gradients of face {index + 1}/{n_faces}")
+
+    area_weight = provisional.rest.areas / provisional.rest.areas.mean()
+    components = min(N_COMPONENTS, n_faces - 1)
+    spaces = {}
+    for offset, (name, samples) in enumerate((("logR", logr), ("S", stretch))):
+        progress(0.7 + 0.15 * offset, f"PCA of the {name} space")
+        spaces[name] = fit_pca(samples, components, np.repeat(area_weight, SPACE_WIDTH[name]))
+    progress(1.0, "model built")
+    return FaceModel(**{**provisional.__dict__, "spaces": spaces})
+
+
+def default_cache_dir() -> Path:
+    """The per-user cache folder (``EMBODY_CACHE_DIR`` overrides it)."""
+    return Path(os.environ.get("EMBODY_CACHE_DIR") or platformdirs.user_cache_dir("embody"))
+
+
+def cache_path(key: str, folder: Path | None = None) -> Path:
+    return (folder or default_cache_dir()) / f"model-v{MODEL_FORMAT}-{key[:20]}.npz"
+
+
+def save_model(model: FaceModel, path: str | Path) -> Path:
+    """Write a model to an ``.npz`` (no pickle), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {
+        "format": np.array(MODEL_FORMAT),
+        "key": np.array(model.key),
+        "reference": np.array(model.reference.digest),
+        "n_faces": np.array(model.n_faces),
+        "source": np.array(model.source),
+        "average": model.average,
+    }
+    for name, space in model.spaces.items():
+        arrays.update(
+            {
+                f"{name}.mean": space.mean,
+                f"{name}.basis": space.basis,
+                f"{name}.eigenvalues": space.eigenvalues,
+                f"{name}.weights": space.weights,
+            }
+        )
+    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            np.savez(stream, **arrays)
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
+    """Read a model file, checking its format, integrity and (optionally) its inputs' key.
+
+    Raises
+    ------
+    ModelError
+        Missing, corrupt (the zip's CRC catches damaged bytes), of another format or version,
+        built from other inputs, or with non-finite values.
+    """
+    path = Path(path)
+    reference = load_reference()
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except FileNotFoundError:
+        raise ModelError("model file not found", path) from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as error:
+        raise ModelError(f"model file is corrupt ({error})", path) from None
+    try:
+        if int(arrays["format"]) != MODEL_FORMAT:
+            raise ModelError(f"model format {int(arrays['format'])} is not {MODEL_FORMAT}", path)
+        if str(arrays["reference"]) != reference.digest:
+            raise ModelError("model was built from other reference data", path)
+        if expected_key is not None and str(arrays["key"]) != expected_key:
+            raise ModelError("model was built from other inputs (stale)", path)
+        spaces = {
+            name: PCASpace(
+                mean=arrays[f"{name}.mean"],
+                basis=arrays[f"{name}.basis"],
+                eigenvalues=arrays[f"{name}.eigenvalues"],
+                weights=arrays[f"{name}.weights"],
+            )
+            for name in GEOMETRY_SPACES
+        }
+        average = arrays["average"]
+    except KeyError as error:
+        raise ModelError(f"model file lacks {error}", path) from None
+    width = {"logR": 3 * reference.n_faces, "S": 6 * reference.n_faces}
+    for name, space in spaces.items():
+        # Damaged bytes fail the zip's CRC-32 on reading; what is checked here is that the
+        # arrays are what this version builds.
+        if space.mean.shape != (width[name],) or space.basis.shape[1] != width[name]:
+            raise ModelError(f"model's {name} space has the wrong shape", path)
+        if space.basis.dtype != np.float32 or not np.isfinite(space.eigenvalues).all():
+            raise ModelError(f"model's {name} space is invalid", path)
+    if average.shape != reference.vertices.shape or not np.isfinite(average).all():
+        raise ModelError("model's average face is invalid", path)
+    return _assemble(
+        reference, average, spaces, int(arrays["n_faces"]), str(arrays["source"]), str(arrays["key"])
+    )
+
+
+def load_model(
+    path: str | Path | None = None,
+    *,
+    n_faces: int = DEFAULT_FACES,
+    faces_dir: str | Path | None = None,
+    progress: Progress | None = None,
+    rebuild: bool = False,
+) -> FaceModel:
+    """The face model: from ``path``, or the cached default (built and cached on first use).
+
+    Parameters
+    ----------
+    path : path, optional
+        A model file written by :func:`save_model`; it must be valid.
+    n_faces, faces_dir
+        What the cached model is built from when ``path`` is not given.
+    progress : callable(fraction, message), optional
+        Told about a build.
+    rebuild : bool
+        Build even if a valid cache file exists.
+    """
+    if path is not None:
+        return read_model(path)
+    reference = load_reference()
+    if faces_dir is None:
+        key = _inputs_key(reference, n_faces, DATASET_SEED, None)
+    else:
+        _, files = folder_faces(reference, faces_dir)
+        key = _inputs_key(reference, len(files), DATASET_SEED, files)
+    target = cache_path(key)
+    if target.exists() and not rebuild:
+        try:
+            return read_model(target, expected_key=key)
+        except ModelError:
+            pass
+    with threadpool_limits(limits=int(os.environ.get("EMBODY_BUILD_THREADS", os.cpu_count() or 1))):
+        started = time.perf_counter()
+        model = build_model(n_faces, faces_dir=faces_dir, progress=progress)
+        object.__setattr__(model, "build_seconds", time.perf_counter() - started)
+    try:
+        save_model(model, target)
+    except OSError:
+        pass  # An unwritable cache folder costs a rebuild next time, nothing else.
+    return model

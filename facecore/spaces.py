@@ -1,0 +1,118 @@
+"""PCA feature spaces with an optional per-entry inner-product weight."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def add_components(target, basis, rows, amounts):
+    """target += Σ_k amounts[k] · basis[rows[k]], accumulated in float64 from the float32 basis."""
+    for k in range(rows.shape[0]):
+        row = basis[rows[k]]
+        amount = amounts[k]
+        for j in range(target.shape[0]):
+            target[j] += amount * row[j]
+
+
+@numba.njit(cache=True)
+def _dot_rows(basis, vector):
+    out = np.zeros(basis.shape[0])
+    for k in range(basis.shape[0]):
+        acc = 0.0
+        for j in range(vector.shape[0]):
+            acc += basis[k, j] * vector[j]
+        out[k] = acc
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class PCASpace:
+    """A truncated PCA space.
+
+    The basis is orthonormal in the weighted inner product ⟨a, b⟩ = Σ_d w_d a_d b_d, so a
+    projection is ``V = basis @ (w · (x − μ))`` and a reconstruction ``x = μ + basisᵀ V``.
+
+    Attributes
+    ----------
+    mean : (D,) float64
+    basis : (K, D) float32
+        One component per row (contiguous, so an update can add single components cheaply).
+    eigenvalues : (K,) float64
+        Variance of the dataset along each component, descending.
+    weights : (D,) float64
+        Inner-product weight of each entry (all ones for plain PCA).
+    """
+
+    mean: np.ndarray
+    basis: np.ndarray
+    eigenvalues: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def dimension(self) -> int:
+        return self.mean.shape[0]
+
+    @property
+    def n_components(self) -> int:
+        return self.basis.shape[0]
+
+    def project(self, features: np.ndarray) -> np.ndarray:
+        """Coefficients (K,) float64 of a feature vector (D,)."""
+        centred = (np.asarray(features, np.float64) - self.mean) * self.weights
+        return _dot_rows(self.basis, centred)
+
+    def reconstruct(self, coefficients: np.ndarray) -> np.ndarray:
+        """Feature vector (D,) float64 of coefficients (K,)."""
+        out = self.mean.copy()
+        add_components(out, self.basis, np.arange(self.n_components), np.asarray(coefficients, np.float64))
+        return out
+
+    def residual(self, features: np.ndarray) -> np.ndarray:
+        """The part (D,) of a feature vector outside the space."""
+        return np.asarray(features, np.float64) - self.reconstruct(self.project(features))
+
+    def norm(self, vector: np.ndarray) -> float:
+        """Length of a feature-space vector in this space's inner product."""
+        return float(np.sqrt(np.sum(self.weights * np.asarray(vector) ** 2)))
+
+
+def fit_pca(samples: np.ndarray, n_components: int, weights: np.ndarray | None = None) -> PCASpace:
+    """Fit a PCA space to samples, through the N×N Gram matrix (N ≪ D).
+
+    Parameters
+    ----------
+    samples : (N, D) float64
+    n_components : int
+        At most N − 1.
+    weights : (D,) float64, optional
+        Inner-product weights (positive); plain PCA when omitted.
+
+    Returns
+    -------
+    PCASpace
+    """
+    samples = np.asarray(samples, np.float64)
+    count, dimension = samples.shape
+    if not 1 <= n_components <= count - 1:
+        raise ValueError(f"n_components must be in [1, {count - 1}] for {count} samples")
+    weights = np.ones(dimension) if weights is None else np.asarray(weights, np.float64)
+    mean = samples.mean(axis=0)
+    scaled = (samples - mean) * np.sqrt(weights)
+    gram = scaled @ scaled.T
+    values, vectors = np.linalg.eigh(gram)
+    order = np.argsort(values)[::-1][:n_components]
+    values, vectors = np.maximum(values[order], 0.0), vectors[:, order]
+    singular = np.sqrt(values)
+    safe = np.where(singular > 1e-12 * max(singular[0], 1e-300), singular, np.inf)
+    directions = (vectors.T @ scaled) / safe[:, None]
+    basis = directions / np.sqrt(weights)
+    return PCASpace(
+        mean=mean,
+        basis=np.ascontiguousarray(basis, np.float32),
+        eigenvalues=values / (count - 1),
+        weights=weights,
+    )

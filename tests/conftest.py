@@ -1,0 +1,51 @@
+"""Shared fixtures: one small model per session, the shipped data, and a private cache folder."""
+
+import numpy as np
+import pytest
+
+import facecore
+from facecore.dataset import held_out_human
+from facecore.model import build_model, save_model
+
+TEST_FACES = 100
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_cache(tmp_path_factory):
+    """Keep every test's model cache out of the user's cache folder."""
+    folder = tmp_path_factory.mktemp("cache")
+    patch = pytest.MonkeyPatch()
+    patch.setenv("EMBODY_CACHE_DIR", str(folder))
+    yield folder
+    patch.undo()
+
+
+@pytest.fixture(scope="session")
+def reference():
+    return facecore.load_reference()
+
+
+@pytest.fixture(scope="session")
+def model():
+    """A model of 100 sampled humans (the smallest the spaces allow: K = 99)."""
+    return build_model(TEST_FACES)
+
+
+@pytest.fixture(scope="session")
+def model_file(model, tmp_path_factory):
+    return save_model(model, tmp_path_factory.mktemp("model") / "model.npz")
+
+
+@pytest.fixture(scope="session")
+def demo():
+    return facecore.demo_faces()
+
+
+@pytest.fixture(scope="session")
+def held_out(reference):
+    """A held-out sampled human as a Face (a seed the dataset never uses)."""
+    return facecore.Face(held_out_human(reference, 3), reference.faces, reference.uv, name="held-out 3")
+
+
+def diagonal(vertices):
+    return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))

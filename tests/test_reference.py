@@ -1,0 +1,50 @@
+import numpy as np
+
+from facecore.reference import (
+    FACE_TRIANGLE_COUNT,
+    FACE_VERTEX_COUNT,
+    asset_path,
+    is_reference_topology,
+    split_quads,
+)
+
+
+def test_shipped_reference_has_the_spec_topology(reference):
+    assert reference.vertices.shape == (FACE_VERTEX_COUNT, 3)
+    assert reference.faces.shape == (FACE_TRIANGLE_COUNT, 3)
+    assert reference.faces.min() == 0 and reference.faces.max() == FACE_VERTEX_COUNT - 1
+    assert reference.uv.shape == (FACE_VERTEX_COUNT, 2)
+    assert ((reference.uv > 0) & (reference.uv < 1)).all()
+    assert reference.identity_modes.shape == (100, 11248, 3)
+    assert np.allclose(reference.head_vertices[:FACE_VERTEX_COUNT], reference.vertices)
+
+
+def test_landmarks_are_the_kits_68_face_vertices(reference):
+    assert reference.landmarks.shape == (68,)
+    assert reference.landmarks[:3].tolist() == [1225, 1888, 1052]
+    assert (reference.landmarks < FACE_VERTEX_COUNT).all()
+    nose_tip, chin = reference.vertices[reference.landmarks[30]], reference.vertices[reference.landmarks[8]]
+    assert nose_tip[2] > chin[2] and nose_tip[1] > chin[1]
+
+
+def test_license_and_credit_ship_with_the_data():
+    assert "MIT License" in asset_path("ICT-FaceKit-LICENSE.txt").read_text()
+    assert "Bladin" in asset_path("ICT-FaceKit-CREDITS.md").read_text()
+
+
+def test_quads_split_along_one_diagonal_and_keep_orientation():
+    triangles = split_quads(np.array([[0, 1, 2, 3]]))
+    assert triangles.tolist() == [[0, 1, 2], [0, 2, 3]]
+
+
+def test_topology_check_ignores_triangle_order_but_not_vertices(reference):
+    shuffled = np.roll(reference.faces[np.random.default_rng(0).permutation(FACE_TRIANGLE_COUNT)], 1, axis=1)
+    assert is_reference_topology(reference.vertices, shuffled)
+    flipped = reference.faces.copy()
+    flipped[0] = flipped[0, ::-1]
+    assert not is_reference_topology(reference.vertices, flipped)
+    assert not is_reference_topology(reference.vertices[:-1], reference.faces)
+
+
+def test_identity_model_with_zero_weights_is_the_neutral(reference):
+    assert np.allclose(reference.identity_shapes(np.zeros((1, 100)))[0], reference.vertices)
