@@ -20,18 +20,21 @@ class _ProgressBar:
     """A tqdm bar on stderr fed by facecore's ``progress(fraction, message)`` callbacks."""
 
     def __init__(self, title: str):
-        from tqdm import tqdm
-
-        self._bar = tqdm(total=100, desc=title, file=sys.stderr, leave=False, bar_format="{desc} {percentage:3.0f}%|{bar}|")
         self._title = title
+        self._bar = None
 
     def __call__(self, fraction: float, message: str) -> None:
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=100, file=sys.stderr, leave=False, bar_format="{desc} {percentage:3.0f}%|{bar}|")
         self._bar.set_description_str(f"{self._title} ({message})", refresh=False)
         self._bar.n = int(round(100 * fraction))
         self._bar.refresh()
 
     def close(self) -> None:
-        self._bar.close()
+        if self._bar is not None:
+            self._bar.close()
 
 
 def _load_model(args):

@@ -63,7 +63,7 @@ def _as_single_mesh(loaded, path: Path) -> trimesh.Trimesh:
     if isinstance(loaded, trimesh.Scene):
         meshes = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
         if not meshes:
-            raise MeshFileError("contains no triangle mesh", path)
+            raise MeshFileError("is not a triangle mesh (no geometry in the file)", path)
         loaded = meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshFileError(f"is not a triangle mesh (it holds a {type(loaded).__name__})", path)

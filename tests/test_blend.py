@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+
+import facecore
+from facecore.blend import IdentityBlend, normalised_scores
+from facecore.errors import ParameterError, TopologyError
+from facecore.gradients import GeometryFeatures
+
+from conftest import diagonal
+
+
+@pytest.fixture(scope="module")
+def blend(model, demo):
+    human, artistic = demo
+    return IdentityBlend(model, human, artistic)
+
+
+def test_threshold_one_returns_the_artistic_face(blend, demo):
+    _, artistic = demo
+    result = blend.at(1.0)
+    assert np.abs(result.vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
+    assert np.array_equal(result.faces, artistic.faces)
+    assert blend.selection(1.0).transferred == {"logR": 0, "S": 0}
+
+
+def test_threshold_zero_with_the_same_face_returns_it(model, demo):
+    _, artistic = demo
+    same = IdentityBlend(model, artistic, artistic)
+    assert np.abs(same.at(0.0).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
+
+
+def test_threshold_zero_takes_every_coefficient_from_the_human(blend):
+    assert blend.selection(0.0).transferred == {"logR": 99, "S": 99}
+
+
+def test_lowering_t_only_adds_coefficients_and_moves_toward_the_human(blend, model):
+    previous_taken = set()
+    distances = []
+    human_projection = {name: h for name, (h, _) in blend.coefficients.items()}
+    for t in np.linspace(1.0, 0.0, 41):
+        taken = set(np.flatnonzero(blend.scores > t))
+        assert previous_taken <= taken
+        previous_taken = taken
+        features = blend.features_at(t)
+        distance = sum(
+            np.linalg.norm(model.spaces[name].project(features.space(name)) - human_projection[name])
+            for name in human_projection
+        )
+        distances.append(distance)
+    assert np.all(np.diff(distances) <= 1e-9)
+    assert distances[-1] < 1e-6 * distances[0]
+
+
+def test_incremental_update_equals_full_recomputation(blend, demo):
+    rng = np.random.default_rng(11)
+    scale = diagonal(demo[1].vertices)
+    for t in np.concatenate([np.linspace(1, 0, 30), rng.uniform(0, 1, 30), [0.0, 1.0, 0.37]]):
+        incremental = blend.features_at(t)
+        full = blend.full_features(t)
+        assert np.abs(incremental.log_rotation - full.log_rotation).max() <= 1e-9
+        assert np.abs(incremental.stretch - full.stretch).max() <= 1e-9
+        vertices = blend.vertices_at(t)
+        direct = blend.model.reconstruct(full, blend.centroid)
+        assert np.abs(vertices - direct).max() <= 1e-6 * scale
+
+
+def test_result_keeps_the_artistic_residue(blend, model, demo):
+    _, artistic = demo
+    residue = model.spaces["S"].residual(blend.artistic_features.space("S"))
+    result = blend.features_at(0.0)
+    assert np.allclose(model.spaces["S"].residual(result.space("S")), residue, atol=1e-6)
+
+
+def test_scores_are_normalised_per_space():
+    scores = normalised_scores(np.array([1.0, -3.0, 0.5]), np.array([1.0, 1.0, 0.25]))
+    assert np.allclose(scores, [1 / 9, 1.0, 1 / 9])
+    assert np.array_equal(normalised_scores(np.zeros(3), np.ones(3)), np.zeros(3))
+
+
+def test_linear_mode_ends_are_the_two_inputs(model, demo):
+    human, artistic = demo
+    linear = IdentityBlend(model, human, artistic, mode="linear")
+    assert np.abs(linear.at(1.0).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
+    assert np.abs(linear.at(0.0).vertices - (human.vertices - human.vertices.mean(0) + artistic.vertices.mean(0))).max() \
+        <= 1e-6 * diagonal(human.vertices)
+
+
+def test_transfer_mode_with_the_average_human_gives_the_artistic_face(model, demo, reference):
+    _, artistic = demo
+    average = facecore.Face(model.average, reference.faces, reference.uv)
+    transfer = IdentityBlend(model, average, artistic, mode="transfer")
+    for t in (0.0, 0.5, 1.0):
+        assert np.abs(transfer.at(t).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
+
+
+def test_transfer_mode_applies_the_human_change_on_the_artistic_face(model, demo):
+    human, artistic = demo
+    transfer = IdentityBlend(model, human, artistic, mode="transfer")
+    moved = transfer.at(0.0).vertices
+    assert np.abs(moved - artistic.vertices).max() > 0.1
+    expected = GeometryFeatures.of_gradients(
+        transfer.human_features.gradients() @ transfer.artistic_features.gradients()
+    )
+    assert np.allclose(moved, model.reconstruct(expected, transfer.centroid), atol=1e-9)
+
+
+@pytest.mark.parametrize("t", [-0.01, 1.01, float("nan"), "half"])
+def test_threshold_outside_range_is_refused(blend, t):
+    with pytest.raises(ParameterError, match="threshold"):
+        blend.at(t)
+
+
+def test_unknown_mode_and_wrong_topology_are_refused(model, demo, reference):
+    with pytest.raises(ParameterError, match="mode"):
+        IdentityBlend(model, *demo, mode="cubic")
+    other = facecore.Face(reference.vertices[:100], reference.faces[:50], name="tiny.obj")
+    with pytest.raises(TopologyError, match="tiny.obj.*registration"):
+        IdentityBlend(model, other, demo[1])
+
+
+def test_timings_cover_every_stage(blend):
+    blend.at(0.3)
+    assert set(blend.timings) == {"selection", "pca", "rotations", "rhs", "solve"}
+    assert all(seconds >= 0 for seconds in blend.timings.values())

@@ -1,0 +1,119 @@
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+import facecore
+from facecore.blend import IdentityBlend
+
+
+def run(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "app.cli", *map(str, args)], capture_output=True, text=True, env=env)
+
+
+def assert_one_line_error(result, *fragments):
+    assert result.returncode == 1, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("embody: error: ")
+    assert "Traceback" not in result.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def test_console_script_is_installed():
+    assert shutil.which("embody") is not None
+
+
+def test_blend_demo_writes_the_same_face_as_the_api(model, model_file, demo, tmp_path):
+    result = run("blend", "--demo", "-t", 0.5, "--model", model_file, "-o", tmp_path / "out.obj")
+    assert result.returncode == 0, result.stderr
+    assert "wrote" in result.stdout
+    mesh = trimesh.load(tmp_path / "out.obj", process=False)
+    expected = IdentityBlend(model, *demo).at(0.5).vertices
+    assert np.abs(mesh.vertices - expected).max() < 1e-6
+
+
+def test_blend_files_in_the_reference_topology(model_file, demo, tmp_path):
+    human, artistic = demo
+    facecore.save_obj(human, tmp_path / "human.obj")
+    facecore.save_obj(artistic, tmp_path / "artistic.obj")
+    for mode in ("ie", "linear", "transfer"):
+        result = run("blend", "--human", tmp_path / "human.obj", "--artistic", tmp_path / "artistic.obj",
+                     "-t", 0.3, "--mode", mode, "--model", model_file, "-o", tmp_path / f"{mode}.obj")
+        assert result.returncode == 0, result.stderr
+        assert facecore.load_face(tmp_path / f"{mode}.obj").vertices.shape == (9409, 3)
+
+
+@pytest.fixture
+def bad_files(tmp_path):
+    (tmp_path / "empty.obj").write_text("")
+    (tmp_path / "corrupt.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n")
+    (tmp_path / "nan.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "points.obj").write_text("v 0 0 0\nv 1 0 0\n")
+    trimesh.creation.icosphere(2).export(tmp_path / "sphere.obj")
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    "name, fragment",
+    [
+        ("absent.obj", "file not found"),
+        ("empty.obj", "file is empty"),
+        ("corrupt.ply", "corrupt.ply"),
+        ("nan.obj", "NaN or infinite"),
+        ("points.obj", "not a triangle mesh"),
+        ("sphere.obj", "needs registration"),
+    ],
+)
+def test_bad_input_files_give_one_line(bad_files, model_file, name, fragment):
+    result = run("blend", "--human", bad_files / name, "--demo", "-t", 0.5, "--model", model_file,
+                 "-o", bad_files / "out.obj")
+    assert_one_line_error(result, name, fragment)
+    assert not (bad_files / "out.obj").exists()
+
+
+@pytest.mark.parametrize("value", ["1.5", "-0.1", "nan"])
+def test_threshold_out_of_range(tmp_path, value):
+    assert_one_line_error(run("blend", "--demo", "-t", value, "-o", tmp_path / "o.obj"), "threshold")
+
+
+def test_unwritable_output(tmp_path):
+    assert_one_line_error(run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "no" / "o.obj"), "does not exist")
+    assert_one_line_error(run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "o.stl"), "must end in .obj")
+
+
+def test_blend_without_inputs_says_what_to_give(tmp_path):
+    assert_one_line_error(run("blend", "-t", 0.5, "-o", tmp_path / "o.obj"), "--human", "--demo")
+
+
+def test_corrupt_model_file_is_an_error_not_a_crash(tmp_path):
+    (tmp_path / "model.npz").write_bytes(b"PK\x03\x04 broken")
+    assert_one_line_error(run("blend", "--demo", "-t", 0.5, "--model", tmp_path / "model.npz",
+                              "-o", tmp_path / "o.obj"), "model.npz", "corrupt")
+
+
+def test_build_model_from_a_folder(reference, tmp_path):
+    folder = tmp_path / "people"
+    folder.mkdir()
+    for index, vertices in enumerate(reference.identity_shapes(np.random.default_rng(5).standard_normal((6, 100)))):
+        facecore.save_obj(facecore.Face(vertices, reference.faces), folder / f"p{index}.obj")
+    result = run("build-model", "--from", folder, "-o", tmp_path / "mine.npz")
+    assert result.returncode == 0, result.stderr
+    assert facecore.load_model(tmp_path / "mine.npz").n_faces == 6
+    assert_one_line_error(run("build-model", "--from", tmp_path / "nowhere"), "folder not found")
+
+
+def test_bench_json_reports_every_stage(model_file):
+    result = run("bench", "--json", "--rounds", 1, "--build-faces", "--model", model_file)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert set(report["sweep_stages"]) == {"selection", "pca", "rotations", "rhs", "solve"}
+    for key in ("sweep", "jumps", "bare_back_substitution", "plain_reference_sweep"):
+        assert report[key]["n"] == 200 and report[key]["median_ms"] > 0
+    assert report["plain_agreement_cm"] < 1e-6
+    assert report["model"]["memory_mb"] > 0 and report["model"]["cache_load"]["median_ms"] > 0

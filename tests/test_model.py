@@ -1,0 +1,121 @@
+import numpy as np
+import pytest
+
+import facecore
+from facecore.dataset import HELD_OUT_SEED_BASE, DATASET_SEED, held_out_human, sample_humans
+from facecore.errors import DatasetError, ModelError
+from facecore.meshio import save_obj
+from facecore.model import cache_path, load_model, read_model, save_model
+
+from conftest import diagonal
+
+
+def test_average_is_the_mean_of_the_dataset_not_the_neutral(model, reference):
+    faces = sample_humans(reference, model.n_faces, DATASET_SEED)
+    assert np.allclose(model.average, faces.mean(axis=0))
+    assert np.abs(model.average - reference.vertices).max() > 0.01
+
+
+def test_held_out_seeds_are_disjoint_from_the_dataset(reference):
+    assert HELD_OUT_SEED_BASE > DATASET_SEED
+    dataset = sample_humans(reference, 100)
+    held = held_out_human(reference, 0)
+    assert np.abs(dataset - held).max(axis=(1, 2)).min() > 0.1
+
+
+def test_held_out_human_reconstructs_from_its_projection(model, reference):
+    errors = []
+    for index in range(5):
+        truth = held_out_human(reference, index)
+        features = model.repair(model.features(truth))
+        projected = facecore.gradients.GeometryFeatures(
+            *(model.spaces[name].reconstruct(model.spaces[name].project(features.space(name))).reshape(-1, width)
+              for name, width in (("logR", 3), ("S", 6)))
+        )
+        rebuilt = model.reconstruct(projected, truth.mean(axis=0))
+        errors.append(np.sqrt(((rebuilt - truth) ** 2).sum(axis=1).mean()) / diagonal(truth))
+    print(f"held-out RMS vertex error from projection: {100 * np.median(errors):.3f} % of the diagonal "
+          f"(max {100 * max(errors):.3f} %, {model.n_faces}-face model)")
+    assert max(errors) <= 0.005
+
+
+def test_spaces_have_99_components_with_descending_variance(model):
+    for name, width in (("logR", 3), ("S", 6)):
+        space = model.spaces[name]
+        assert space.basis.shape == (99, width * model.reference.n_faces)
+        assert space.basis.dtype == np.float32
+        assert np.all(np.diff(space.eigenvalues) <= 0) and space.eigenvalues[-1] > 0
+
+
+def test_saved_model_reads_back_identically(model, model_file):
+    again = read_model(model_file, expected_key=model.key)
+    for name in model.spaces:
+        assert np.array_equal(again.spaces[name].basis, model.spaces[name].basis)
+        assert np.array_equal(again.spaces[name].mean, model.spaces[name].mean)
+    assert np.array_equal(again.average, model.average)
+    assert again.n_faces == model.n_faces
+
+
+def test_model_file_has_no_pickled_objects(model_file):
+    with np.load(model_file, allow_pickle=False) as data:
+        assert all(data[name].dtype != object for name in data.files)
+
+
+def test_stale_model_is_refused(model_file):
+    with pytest.raises(ModelError, match="stale"):
+        read_model(model_file, expected_key="0" * 64)
+
+
+def test_corrupt_model_is_refused(model_file, tmp_path):
+    damaged = tmp_path / "damaged.npz"
+    data = bytearray(model_file.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(64)
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(ModelError, match="corrupt"):
+        read_model(damaged)
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(model_file.read_bytes()[:1000])
+    with pytest.raises(ModelError, match="corrupt"):
+        read_model(truncated)
+    with pytest.raises(ModelError, match="not found"):
+        read_model(tmp_path / "absent.npz")
+
+
+def test_cache_is_used_then_rebuilt_when_corrupt(model, private_cache):
+    target = cache_path(model.key)
+    save_model(model, target)
+    loaded = load_model(n_faces=model.n_faces)
+    assert np.array_equal(loaded.spaces["S"].basis, model.spaces["S"].basis)
+    target.write_bytes(b"not a zip file at all")
+    rebuilt = load_model(n_faces=model.n_faces)
+    assert np.allclose(rebuilt.spaces["S"].eigenvalues, model.spaces["S"].eigenvalues)
+    assert read_model(target, expected_key=model.key).n_faces == model.n_faces
+
+
+def test_build_from_a_folder_of_user_meshes(reference, tmp_path):
+    weights = np.random.default_rng(77).standard_normal((12, 100))
+    for index, vertices in enumerate(reference.identity_shapes(weights)):
+        save_obj(facecore.Face(vertices, reference.faces), tmp_path / f"person{index:02d}.obj")
+    model = facecore.build_model(faces_dir=tmp_path)
+    assert model.n_faces == 12
+    assert model.spaces["logR"].n_components == 11
+    assert str(tmp_path.resolve()) in model.source
+    held = held_out_human(reference, 0)
+    assert np.isfinite(model.features(held).log_rotation).all()
+
+
+def test_build_from_a_bad_folder_names_the_problem(reference, tmp_path):
+    with pytest.raises(DatasetError, match="folder not found"):
+        facecore.build_model(faces_dir=tmp_path / "absent")
+    with pytest.raises(DatasetError, match="at least 3"):
+        facecore.build_model(faces_dir=tmp_path)
+    for index in range(3):
+        save_obj(facecore.Face(reference.vertices, reference.faces), tmp_path / f"f{index}.obj")
+    (tmp_path / "f1.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(DatasetError, match="f1.obj.*reference topology"):
+        facecore.build_model(faces_dir=tmp_path)
+
+
+def test_model_memory_is_within_budget(model):
+    assert model.memory_bytes < 150e6
