@@ -93,7 +93,7 @@ class IdentityBlend:
             self._prepare_identity_engineering()
 
     def _prepare_identity_engineering(self) -> None:
-        repaired = self.model.repair(self.human_features)
+        repaired = self.model.identity_features(self.human.vertices)
         self.coefficients = {}
         scores, deltas, spaces, rows = [], [], [], []
         for index, name in enumerate(GEOMETRY_SPACES):
@@ -207,8 +207,7 @@ class IdentityBlend:
         composed = time.perf_counter()
         rhs = self.model.solver.right_hand_side(gradients)
         assembled = time.perf_counter()
-        vertices = self.model.solver.back_substitute(rhs)
-        vertices += self.centroid - vertices.mean(axis=0)
+        vertices = self.model.solver.back_substitute(rhs, self.centroid)
         self.timings["rotations"] = composed - started
         self.timings["rhs"] = assembled - composed
         self.timings["solve"] = time.perf_counter() - assembled

@@ -74,6 +74,8 @@ class FaceModel:
         What the dataset was: sampled (count and seed) or a folder.
     key : str
         Hash of the model's inputs (the cache key).
+    turned_over : {"repair", "keep"}
+        Whether turned-over triangles of the dataset (and of a human being projected) are repaired.
     """
 
     reference: Reference
@@ -84,6 +86,7 @@ class FaceModel:
     n_faces: int
     source: str
     key: str
+    turned_over: str
     laplacian: sp.csr_matrix = field(repr=False)
 
     def features(self, vertices: np.ndarray) -> GeometryFeatures:
@@ -112,6 +115,11 @@ class FaceModel:
             values.append(fixed)
         return GeometryFeatures(*values)
 
+    def identity_features(self, vertices: np.ndarray) -> GeometryFeatures:
+        """A human's features as the spaces should see them for projection (repaired if the model repairs)."""
+        features = self.features(vertices)
+        return self.repair(features) if self.turned_over == "repair" else features
+
     def reconstruct(self, features: GeometryFeatures, centroid: np.ndarray) -> np.ndarray:
         """Vertex positions (9409, 3) of features, centred at ``centroid``."""
         return self.solver.solve(features.gradients(), centroid)
@@ -126,13 +134,24 @@ class FaceModel:
         return total
 
 
-def _inputs_key(reference: Reference, n_faces: int, seed: int, files: list[Path] | None) -> str:
+WEIGHTINGS = ("area", "uniform")
+TURNED_OVER_HANDLING = ("repair", "keep")
+
+
+def _inputs_key(
+    reference: Reference,
+    n_faces: int,
+    seed: int,
+    files: list[Path] | None,
+    weighting: str = "area",
+    turned_over: str = "repair",
+) -> str:
     description = {
         "format": MODEL_FORMAT,
         "reference": reference.digest,
         "components": N_COMPONENTS,
-        "weighting": "area",
-        "repair": TURNED_OVER_ANGLE,
+        "weighting": weighting,
+        "turned_over": [turned_over, TURNED_OVER_ANGLE],
     }
     if files is None:
         description.update(n_faces=n_faces, seed=seed)
@@ -141,7 +160,7 @@ def _inputs_key(reference: Reference, n_faces: int, seed: int, files: list[Path]
     return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
 
 
-def _assemble(reference, average, spaces, n_faces, source, key) -> FaceModel:
+def _assemble(reference, average, spaces, n_faces, source, key, turned_over) -> FaceModel:
     return FaceModel(
         reference=reference,
         average=average,
@@ -151,6 +170,7 @@ def _assemble(reference, average, spaces, n_faces, source, key) -> FaceModel:
         n_faces=n_faces,
         source=source,
         key=key,
+        turned_over=turned_over,
         laplacian=triangle_laplacian(reference.faces),
     )
 
@@ -161,6 +181,8 @@ def build_model(
     seed: int = DATASET_SEED,
     faces_dir: str | Path | None = None,
     progress: Progress | None = None,
+    weighting: str = "area",
+    turned_over: str = "repair",
 ) -> FaceModel:
     """Build a face model from sampled humans or from a folder of reference-topology meshes.
 
@@ -173,11 +195,19 @@ def build_model(
     faces_dir : path, optional
         A folder of meshes in the reference topology to build from instead.
     progress : callable(fraction, message), optional
+    weighting : {"area", "uniform"}
+        Inner product of the PCA spaces: each triangle weighted by its rest area (the metric the
+        reconstruction minimises; the default, chosen by measurement) or all alike (the paper).
+    turned_over : {"repair", "keep"}
+        Whether dataset faces' turned-over triangles are repaired before the PCA (the default,
+        chosen by measurement) or kept as they are.
 
     Returns
     -------
     FaceModel
     """
+    if weighting not in WEIGHTINGS or turned_over not in TURNED_OVER_HANDLING:
+        raise ValueError(f"weighting must be in {WEIGHTINGS} and turned_over in {TURNED_OVER_HANDLING}")
     progress = progress or _no_progress
     reference = load_reference()
     if faces_dir is None:
@@ -185,26 +215,29 @@ def build_model(
             raise ValueError(f"a sampled dataset needs at least {N_COMPONENTS + 1} faces")
         faces = sample_humans(reference, n_faces, seed)
         source = f"{n_faces} humans sampled from the ICT identity model (seed {seed})"
-        key = _inputs_key(reference, n_faces, seed, None)
+        key = _inputs_key(reference, n_faces, seed, None, weighting, turned_over)
     else:
         faces, files = folder_faces(reference, faces_dir)
         n_faces = len(faces)
         source = f"{n_faces} faces from {Path(faces_dir).resolve()}"
-        key = _inputs_key(reference, n_faces, seed, files)
+        key = _inputs_key(reference, n_faces, seed, files, weighting, turned_over)
     progress(0.02, "dataset ready")
 
     average = faces.mean(axis=0)
-    provisional = _assemble(reference, average, {}, n_faces, source, key)
+    provisional = _assemble(reference, average, {}, n_faces, source, key, turned_over)
     logr = np.empty((n_faces, 3 * reference.n_faces))
     stretch = np.empty((n_faces, 6 * reference.n_faces))
     for index, vertices in enumerate(faces):
-        features = provisional.repair(provisional.features(vertices))
+        features = provisional.identity_features(vertices)
         logr[index] = features.log_rotation.ravel()
         stretch[index] = features.stretch.ravel()
         if index % 20 == 0:
             progress(0.05 + 0.6 * index / n_faces, f"gradients of face {index + 1}/{n_faces}")
 
-    area_weight = provisional.rest.areas / provisional.rest.areas.mean()
+    if weighting == "area":
+        area_weight = provisional.rest.areas / provisional.rest.areas.mean()
+    else:
+        area_weight = np.ones(reference.n_faces)
     components = min(N_COMPONENTS, n_faces - 1)
     spaces = {}
     for offset, (name, samples) in enumerate((("logR", logr), ("S", stretch))):
@@ -233,6 +266,7 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
         "reference": np.array(model.reference.digest),
         "n_faces": np.array(model.n_faces),
         "source": np.array(model.source),
+        "turned_over": np.array(model.turned_over),
         "average": model.average,
     }
     for name, space in model.spaces.items():
@@ -290,6 +324,7 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
             for name in GEOMETRY_SPACES
         }
         average = arrays["average"]
+        turned_over = str(arrays["turned_over"])
     except KeyError as error:
         raise ModelError(f"model file lacks {error}", path) from None
     width = {"logR": 3 * reference.n_faces, "S": 6 * reference.n_faces}
@@ -302,8 +337,10 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
             raise ModelError(f"model's {name} space is invalid", path)
     if average.shape != reference.vertices.shape or not np.isfinite(average).all():
         raise ModelError("model's average face is invalid", path)
+    if turned_over not in TURNED_OVER_HANDLING:
+        raise ModelError(f"model's turned-over handling {turned_over!r} is unknown", path)
     return _assemble(
-        reference, average, spaces, int(arrays["n_faces"]), str(arrays["source"]), str(arrays["key"])
+        reference, average, spaces, int(arrays["n_faces"]), str(arrays["source"]), str(arrays["key"]), turned_over
     )
 
 

@@ -34,6 +34,21 @@ def _scatter_rhs(gradients, weighted_hat, faces, rhs):
     return rhs
 
 
+@numba.njit(cache=True)
+def _move_centroid(positions, centroid):
+    """Translate positions (n, 3) in place so their mean is ``centroid``."""
+    n = positions.shape[0]
+    mean = np.zeros(3)
+    for i in range(n):
+        for c in range(3):
+            mean[c] += positions[i, c]
+    for c in range(3):
+        mean[c] = centroid[c] - mean[c] / n
+    for i in range(n):
+        for c in range(3):
+            positions[i, c] += mean[c]
+
+
 class CholeskyFactor:
     """A sparse SPD matrix factored once, for repeated multi-column solves.
 
@@ -91,20 +106,28 @@ class PoissonSolver:
         laplacian = (operator.T @ sp.diags(np.repeat(areas, 3)) @ operator).tocsc()
         self.factor = CholeskyFactor(laplacian[1:, 1:], backend)
         self._rhs = np.zeros((self.n_vertices, 3))
+        # cholespy is ~30 % slower on offset views than on arrays of their own.
+        self._reduced_rhs = np.empty((self.n_vertices - 1, 3))
+        self._reduced_solution = np.empty((self.n_vertices - 1, 3))
 
     def right_hand_side(self, gradients: np.ndarray) -> np.ndarray:
         """Gᵀ A F for target gradients (T, 3, 3); returns an internal (n, 3) buffer."""
         return _scatter_rhs(gradients, self.weighted_hat, self.faces, self._rhs)
 
-    def back_substitute(self, rhs: np.ndarray) -> np.ndarray:
-        """Positions (n, 3) with vertex 0 at the origin, for a C-contiguous (n, 3) right-hand side."""
+    def back_substitute(self, rhs: np.ndarray, centroid: np.ndarray | None = None) -> np.ndarray:
+        """Positions (n, 3) for a right-hand side (n, 3).
+
+        Centred at ``centroid`` when it is given, else with vertex 0 at the origin.
+        """
+        np.copyto(self._reduced_rhs, rhs[1:])
+        self.factor.solve(self._reduced_rhs, self._reduced_solution)
         out = np.empty((self.n_vertices, 3))
         out[0] = 0.0
-        self.factor.solve(rhs[1:], out[1:])
+        out[1:] = self._reduced_solution
+        if centroid is not None:
+            _move_centroid(out, np.asarray(centroid, np.float64))
         return out
 
     def solve(self, gradients: np.ndarray, centroid: np.ndarray) -> np.ndarray:
         """Vertex positions (n, 3) whose gradients best match ``gradients``, centred at ``centroid``."""
-        positions = self.back_substitute(self.right_hand_side(gradients))
-        positions += np.asarray(centroid) - positions.mean(axis=0)
-        return positions
+        return self.back_substitute(self.right_hand_side(gradients), centroid)
