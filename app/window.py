@@ -1,0 +1,205 @@
+"""The desktop window: human, result and artistic face side by side, and the identity slider.
+
+Only the result viewport re-renders on a slider change, and its mesh is updated in place (points
+and normals written into the existing VTK arrays). Slider events are coalesced: the newest value
+is solved once the event queue is empty, so the picture never lags behind the slider.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import pyvista as pv
+import scipy.sparse as sp
+from pyvistaqt import QtInteractor
+from PySide6 import QtCore, QtWidgets
+
+import facecore
+
+SLIDER_STEPS = 1000
+SKIN = "#d9a88c"
+BACKGROUND = "#2b2d31"
+
+
+def _polydata(vertices: np.ndarray, faces: np.ndarray) -> pv.PolyData:
+    cells = np.hstack([np.full((len(faces), 1), 3, np.int64), faces]).ravel()
+    return pv.PolyData(np.array(vertices, np.float64), cells)
+
+
+class VertexNormals:
+    """Area-weighted vertex normals of a fixed topology, as one sparse product per update."""
+
+    def __init__(self, faces: np.ndarray, n_vertices: int):
+        self.faces = faces
+        rows = faces.ravel()
+        cols = np.repeat(np.arange(len(faces)), 3)
+        self.incidence = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, len(faces)))
+
+    def __call__(self, vertices: np.ndarray) -> np.ndarray:
+        p0, p1, p2 = (vertices[self.faces[:, k]] for k in range(3))
+        normals = self.incidence @ np.cross(p1 - p0, p2 - p0)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+        return normals
+
+
+class FaceView(QtInteractor):
+    """One viewport showing one face mesh, front view, lit, without the default 5 Hz re-render."""
+
+    def __init__(self, parent, title: str):
+        super().__init__(parent, auto_update=False, multi_samples=0)
+        self.set_background(BACKGROUND)
+        self.title = title
+        self.mesh: pv.PolyData | None = None
+        self._normals: VertexNormals | None = None
+
+    def show_face(self, face: facecore.Face) -> None:
+        """Show a face (replacing the one shown; ``clear()`` would also remove the lights)."""
+        self.mesh = _polydata(face.vertices, face.faces)
+        self._normals = VertexNormals(np.asarray(face.faces), len(face.vertices))
+        self.mesh.point_data["Normals"] = self._normals(face.vertices)
+        self.mesh.point_data.active_normals_name = "Normals"
+        actor = self.add_mesh(self.mesh, color=SKIN, specular=0.15, name="face")
+        actor.prop.interpolation = "gouraud"  # with our own normals, updated in place
+        self.add_text(self.title, font_size=10, color="white", name="title")
+
+    def move_vertices(self, vertices: np.ndarray) -> None:
+        """Write new positions (and normals) into the existing VTK arrays, then re-render."""
+        self.mesh.points[:] = vertices
+        self.mesh.point_data["Normals"][:] = self._normals(vertices)
+        self.mesh.GetPoints().Modified()
+        self.mesh.GetPointData().GetNormals().Modified()
+        self.mesh.Modified()
+        self.render()
+
+
+class EmbodyWindow(QtWidgets.QMainWindow):
+    """Three linked viewports (human, result, artistic) and the threshold slider."""
+
+    def __init__(self, model: facecore.FaceModel, human: facecore.Face, artistic: facecore.Face, threshold=0.5):
+        super().__init__()
+        self.setWindowTitle("embody")
+        self.resize(1500, 640)
+        self.model, self.human, self.artistic = model, human, artistic
+        self.blend = facecore.IdentityBlend(model, human, artistic)
+
+        central = QtWidgets.QWidget(self)
+        layout = QtWidgets.QVBoxLayout(central)
+        views = QtWidgets.QHBoxLayout()
+        self.human_view = FaceView(central, "human (identity)")
+        self.result_view = FaceView(central, "result")
+        self.artistic_view = FaceView(central, "artistic (style)")
+        self.views = (self.human_view, self.result_view, self.artistic_view)
+        for view in self.views:
+            views.addWidget(view.interactor, 1)
+        layout.addLayout(views, 1)
+
+        controls = QtWidgets.QHBoxLayout()
+        self.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, central)
+        self.slider.setRange(0, SLIDER_STEPS)
+        self.slider.setToolTip("threshold t: left takes more of the human's identity, right keeps the style")
+        self.value_label = QtWidgets.QLabel(central)
+        self.value_label.setMinimumWidth(70)
+        controls.addWidget(QtWidgets.QLabel("identity", central))
+        controls.addWidget(self.slider, 1)
+        controls.addWidget(QtWidgets.QLabel("style", central))
+        controls.addWidget(self.value_label)
+        layout.addLayout(controls)
+        self.setCentralWidget(central)
+
+        self.human_view.show_face(human)
+        self.result_view.show_face(self.blend.at(threshold))
+        self.artistic_view.show_face(artistic)
+        self._link_cameras()
+
+        self._pending: float | None = None
+        self._coalesce = QtCore.QTimer(self)
+        self._coalesce.setSingleShot(True)
+        self._coalesce.setInterval(0)
+        self._coalesce.timeout.connect(self._apply_pending)
+        self.slider.valueChanged.connect(self._on_slider)
+        self.slider.setValue(int(round(threshold * SLIDER_STEPS)))
+        self._show_threshold(threshold)
+
+    @property
+    def threshold(self) -> float:
+        return self.slider.value() / SLIDER_STEPS
+
+    def _link_cameras(self) -> None:
+        camera = self.result_view.renderer.GetActiveCamera()
+        for view in self.views:
+            view.renderer.SetActiveCamera(camera)
+            view.view_xy()
+        self.result_view.reset_camera()
+        camera.Zoom(1.25)
+        for view in self.views:
+            view.iren.add_observer("InteractionEvent", lambda *_, source=view: self._render_others(source))
+            view.render()
+
+    def _render_others(self, source) -> None:
+        for view in self.views:
+            if view is not source:
+                view.render()
+
+    def _on_slider(self, value: int) -> None:
+        self._pending = value / SLIDER_STEPS
+        self.value_label.setText(f"t = {self._pending:.3f}")
+        if not self._coalesce.isActive():
+            self._coalesce.start()
+
+    def _apply_pending(self) -> None:
+        if self._pending is None:
+            return
+        t, self._pending = self._pending, None
+        try:
+            started = time.perf_counter()
+            vertices = self.blend.vertices_at(t)
+            solved = time.perf_counter()
+            self.result_view.move_vertices(vertices)
+            rendered = time.perf_counter()
+        except Exception as error:  # an exception escaping a Qt slot aborts the process
+            QtWidgets.QMessageBox.critical(self, "embody", str(error))
+            return
+        self._show_threshold(t, core=solved - started, render=rendered - solved)
+
+    def _show_threshold(self, t: float, core: float | None = None, render: float | None = None) -> None:
+        self.value_label.setText(f"t = {t:.3f}")
+        counts = self.blend.selection(t).transferred
+        message = "transferred: " + ", ".join(f"{name} {count}/99" for name, count in counts.items())
+        if core is not None:
+            message += f"   |   core {core * 1e3:.1f} ms, render {render * 1e3:.1f} ms"
+        self.statusBar().showMessage(message)
+
+    def closeEvent(self, event) -> None:
+        for view in self.views:
+            view.close()
+        super().closeEvent(event)
+
+
+def _model_with_progress(app: QtWidgets.QApplication) -> facecore.FaceModel:
+    dialog = QtWidgets.QProgressDialog("Building the face model (first start only)…", None, 0, 100)
+    dialog.setWindowTitle("embody")
+    dialog.setMinimumDuration(300)
+
+    def progress(fraction: float, message: str) -> None:
+        dialog.setLabelText(f"Building the face model (first start only): {message}")
+        dialog.setValue(int(100 * fraction))
+        app.processEvents()
+
+    try:
+        return facecore.load_model(progress=progress)
+    finally:
+        dialog.close()
+
+
+def run(human: str | None = None, artistic: str | None = None, threshold: float = 0.5) -> int:
+    """Open the window (on the demo faces for what is not given) and run until it closes."""
+    facecore.blend.check_threshold(threshold)
+    demo_human, demo_artistic = facecore.demo_faces()
+    human_face = facecore.load_face(human) if human else demo_human
+    artistic_face = facecore.load_face(artistic) if artistic else demo_artistic
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    window = EmbodyWindow(_model_with_progress(app), human_face, artistic_face, threshold)
+    window.show()
+    return app.exec()
