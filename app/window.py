@@ -172,8 +172,11 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.statusBar().showMessage(message)
 
     def closeEvent(self, event) -> None:
+        self._coalesce.stop()
         for view in self.views:
             view.close()
+        # Qt may destroy this object only at exit; the core must not wait for that.
+        self.blend = self.model = None
         super().closeEvent(event)
 
 
