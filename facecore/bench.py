@@ -38,8 +38,8 @@ class PlainBlend:
         model = blend.model
         self.blend = blend
         self.bases = {name: model.spaces[name].basis.astype(np.float64) for name in GEOMETRY_SPACES}
-        self.deltas = {name: h - c for name, (h, c) in blend.coefficients.items()}
-        sizes = [model.spaces[name].n_components for name in GEOMETRY_SPACES]
+        self.deltas = {name: blend.coefficients[name][0] - blend.coefficients[name][1] for name in GEOMETRY_SPACES}
+        sizes = [len(blend.coefficients[name][0]) for name in blend.spaces]
         self.scores = np.split(blend.scores, np.cumsum(sizes)[:-1])
         operator = gradient_operator(model.average, model.reference.faces)
         areas = model.rest.areas
@@ -76,6 +76,9 @@ class PlainBlend:
     @property
     def n_vertices(self) -> int:
         return self.blend.model.reference.n_vertices
+
+
+GEOMETRY_STAGES = ("selection", "pca", "rotations", "rhs", "solve")
 
 
 def _timed_updates(function, thresholds, stages_of=None):
@@ -121,14 +124,26 @@ def run_benchmark(
             float(np.abs(blend.vertices_at(t) - plain.vertices_at(t)).max()) for t in (1.0, 0.5, 0.1, 0.0)
         )
         say("slider sweeps")
-        core_sweep, core_stages, plain_sweep, jumps = [], {s: [] for s in STAGES}, [], []
+
+        def full_update(t):
+            blend.vertices_at(t)
+            blend.texture_at(t)
+
+        core_sweep, core_stages, plain_sweep, jumps = [], {s: [] for s in GEOMETRY_STAGES}, [], []
+        full_sweep, full_stages, full_jumps = [], {s: [] for s in STAGES}, []
         for _ in range(rounds):
             total, stages = _timed_updates(blend.vertices_at, sweep, lambda: blend.timings)
             core_sweep += total
-            for stage in STAGES:
+            for stage in GEOMETRY_STAGES:
                 core_stages[stage] += stages[stage]
             plain_sweep += _timed_updates(plain.vertices_at, sweep)[0]
             jumps += _timed_updates(blend.vertices_at, rng.uniform(0.0, 1.0, JUMPS))[0]
+            if blend.artistic_texture is not None:
+                total, stages = _timed_updates(full_update, sweep, lambda: blend.timings)
+                full_sweep += total
+                for stage in STAGES:
+                    full_stages[stage] += stages[stage]
+                full_jumps += _timed_updates(full_update, rng.uniform(0.0, 1.0, JUMPS))[0]
         rhs = np.ascontiguousarray(model.solver.right_hand_side(blend.features_at(0.5).gradients())[1:])
         out = np.empty_like(rhs)
         bare = []
@@ -139,7 +154,11 @@ def run_benchmark(
 
     report = {
         "mesh": {"vertices": model.reference.n_vertices, "triangles": model.reference.n_faces},
-        "model": {"faces": model.n_faces, "memory_mb": model.memory_bytes / 1e6},
+        "model": {
+            "faces": model.n_faces,
+            "memory_mb": model.memory_bytes / 1e6,
+            "texture_memory_mb": model.texture_bytes / 1e6,
+        },
         "sweep": _summary(core_sweep),
         "sweep_stages": {stage: _summary(values) for stage, values in core_stages.items()},
         "jumps": _summary(jumps),
@@ -147,6 +166,13 @@ def run_benchmark(
         "plain_reference_sweep": _summary(plain_sweep),
         "plain_agreement_cm": agreement,
     }
+    if full_sweep:
+        report["full_update"] = {
+            "sweep": _summary(full_sweep),
+            "sweep_stages": {stage: _summary(values) for stage, values in full_stages.items()},
+            "jumps": _summary(full_jumps),
+            "texture_size": list(blend.texture_image.shape[:2]),
+        }
     report["ratios"] = {
         "sweep_over_bare": report["sweep"]["median_ms"] / report["bare_back_substitution"]["median_ms"],
         "plain_over_sweep": report["plain_reference_sweep"]["median_ms"] / report["sweep"]["median_ms"],
@@ -180,8 +206,7 @@ def format_report(report: dict) -> str:
 
     lines = [
         f"mesh: {report['mesh']['vertices']} vertices, {report['mesh']['triangles']} triangles; "
-        f"model of {report['model']['faces']} faces, {report['model']['memory_mb']:.0f} MB in memory, "
-        f"{report['model']['file_mb']:.0f} MB on disk",
+        f"model of {report['model']['faces']} faces, {report['model']['file_mb']:.0f} MB on disk",
         "geometry update .at(t):",
         row("slider sweep (1 -> 0, 200 steps)", report["sweep"]),
         *[row(f"  {stage}", summary) for stage, summary in report["sweep_stages"].items()],
@@ -191,6 +216,19 @@ def format_report(report: dict) -> str:
         f"  sweep / bare back-substitution: {report['ratios']['sweep_over_bare']:.2f}x; "
         f"plain / sweep: {report['ratios']['plain_over_sweep']:.1f}x "
         f"(results agree to {report['plain_agreement_cm']:.1e} cm)",
+        *(
+            [
+                "full update .at(t), geometry + texture "
+                f"{report['full_update']['texture_size'][0]}x{report['full_update']['texture_size'][1]}:",
+                row("slider sweep", report["full_update"]["sweep"]),
+                *[row(f"  {stage}", s) for stage, s in report["full_update"]["sweep_stages"].items()],
+                row("random jumps", report["full_update"]["jumps"]),
+            ]
+            if "full_update" in report
+            else []
+        ),
+        f"model: geometry {report['model']['memory_mb']:.0f} MB + texture {report['model']['texture_memory_mb']:.0f} MB"
+        " in memory",
         row("cache load", report["model"]["cache_load"]),
         *[f"  model build, {count} faces: {seconds:.2f} s" for count, seconds in report["build_s"].items()],
     ]

@@ -1,15 +1,19 @@
 """Identity engineering: the slider's blend of a human's identity into an artistic face.
 
-Per space (log R, S): project both faces, keep the artistic face's residue, score the human's
-coefficients by V²/v normalised to [0, 1] per space, and take coefficient i from the human where
-its score exceeds the threshold t. Because x_c = μ + φ V_c + r_c, the result is
+Per space (log R, S, texture): project both faces, keep the artistic face's residue, score the
+human's coefficients by V²/v normalised to [0, 1] per space, and take coefficient i from the
+human where its score exceeds the threshold t. Because x_c = μ + φ V_c + r_c, the result is
 
     x̃(t) = x_c + Σ_{i : s_i > t} (V_h,i − V_c,i) φ_i,
 
 so it depends on t only through how many coefficients, in descending score order, are taken.
-``IdentityBlend`` keeps the current feature vectors and, on a new t, adds or removes only the
-components whose selection changed, starting from the nearest of a few precomputed checkpoints
-when that is closer: a slider drag touches one or two components, a jump at most a handful.
+``IdentityBlend`` keeps the current vectors and, on a new t, adds or removes only the components
+whose selection changed, starting from the nearest of a few precomputed checkpoints when that is
+closer: a slider drag touches one or two components, a jump at most a handful.
+
+For the texture the kept vector is the identity change itself, already integrated (each
+component's Poisson solution is precomputed in the model), at the working resolution; it is
+added to the artistic face's full-resolution S and V with the hue held fixed.
 """
 
 from __future__ import annotations
@@ -26,10 +30,12 @@ from .model import GEOMETRY_SPACES, FaceModel
 from .reference import require_reference_topology
 from .rotations import compose_gradients
 from .spaces import add_components
+from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
 
 MODES = ("ie", "linear", "transfer")
 CHECKPOINT_SPACING = 12
-STAGES = ("selection", "pca", "rotations", "rhs", "solve")
+STAGES = ("selection", "pca", "rotations", "rhs", "solve", "texture")
+TEXTURE_SPACE = "tex"
 
 
 def check_threshold(t: float) -> float:
@@ -40,6 +46,17 @@ def check_threshold(t: float) -> float:
         raise ParameterError(f"threshold must be a number in [0, 1], got {t!r}") from None
     if not 0.0 <= value <= 1.0:
         raise ParameterError(f"threshold must be in [0, 1], got {value:g}")
+    return value
+
+
+def check_amount(w: float, name: str = "human-hue amount") -> float:
+    """Validate an amount in [0, 1]."""
+    try:
+        value = float(w)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number in [0, 1], got {w!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise ParameterError(f"{name} must be in [0, 1], got {value:g}")
     return value
 
 
@@ -65,19 +82,25 @@ class IdentityBlend:
     ----------
     model : FaceModel
     human, artistic : Face
-        Both in the reference topology.
+        Both in the reference topology, each with an image texture, vertex colours or neither.
     mode : {"ie", "linear", "transfer"}
         Identity engineering (the method), or the paper's baselines: linear interpolation of the
         full feature vectors with α = 1 − t, and deformation transfer F̃ = F_h^(1−t) · F_c (the
-        human's gradient scaled in log R and S by 1 − t, so t = 0 is plain transfer).
+        human's gradient scaled in log R and S by 1 − t, so t = 0 is plain transfer; its texture
+        adds (1 − t) of the human's tone change from the average).
+    human_hue : float
+        Amount w in [0, 1] by which the hue moves toward the human's (by w², the shorter way).
 
     Attributes
     ----------
+    spaces : tuple of str
+        The spaces in play: ``("logR", "S")``, plus ``"tex"`` when both faces have a colour and the
+        model a texture space. Without it the result keeps the artistic face's colour.
     timings : dict of str to float
-        Seconds spent in each stage (``STAGES``) by the last ``at``.
+        Seconds spent in each stage (``STAGES``) by the last update.
     """
 
-    def __init__(self, model: FaceModel, human: Face, artistic: Face, *, mode: str = "ie"):
+    def __init__(self, model: FaceModel, human: Face, artistic: Face, *, mode: str = "ie", human_hue: float = 0.0):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         require_reference_topology(human)
@@ -88,18 +111,58 @@ class IdentityBlend:
         self.artistic_features = model.features(artistic.vertices)
         self.timings = dict.fromkeys(STAGES, 0.0)
         self._gradients = np.empty((model.reference.n_faces, 3, 3))
-        self._threshold = None
+        self._prepare_texture(check_amount(human_hue))
+        self.spaces = GEOMETRY_SPACES + ((TEXTURE_SPACE,) if self.artistic_texture and self.human_texture else ())
         if mode == "ie":
             self._prepare_identity_engineering()
+        elif TEXTURE_SPACE in self.spaces:
+            self._prepare_baseline_texture()
+
+    def _prepare_texture(self, human_hue: float) -> None:
+        space = self.model.texture
+        self.artistic_texture = self.human_texture = None
+        self.texture_image = None
+        if space is None:
+            return
+        artistic = reference_layout_texture(self.artistic, self.model.reference)
+        human = reference_layout_texture(self.human, self.model.reference)
+        if artistic is None or human is None:
+            return
+        self.artistic_texture: FaceTexture = space.split(artistic)
+        self.human_texture: FaceTexture = space.split(human)
+        self._delta = np.zeros((2, space.resolution, space.resolution), np.float32)
+        self.texture_image = np.empty(artistic.shape, np.uint8)
+        self.set_human_hue(human_hue)
+
+    def set_human_hue(self, amount: float) -> None:
+        """Set how far the hue moves toward the human's (0 keeps the artistic hue)."""
+        amount = check_amount(amount)
+        self.human_hue = amount
+        if self.artistic_texture is None:
+            return
+        hue = self.artistic_texture.hue
+        if amount > 0:
+            hue = blend_hue(hue, self.human_texture.hue, amount)
+        self._hue_coefficients = hue_coefficients(hue)
 
     def _prepare_identity_engineering(self) -> None:
         repaired = self.model.identity_features(self.human.vertices)
         self.coefficients = {}
+        self._bases, base = {}, {}
         scores, deltas, spaces, rows = [], [], [], []
-        for index, name in enumerate(GEOMETRY_SPACES):
-            space = self.model.spaces[name]
-            human = space.project(repaired.space(name))
-            artistic = space.project(self.artistic_features.space(name))
+        for index, name in enumerate(self.spaces):
+            if name == TEXTURE_SPACE:
+                space = self.model.texture
+                human = space.project(self.human_texture.tone)
+                artistic = space.project(self.artistic_texture.tone)
+                self._bases[name] = space.images.reshape(space.n_components, -1)
+                base[name] = np.zeros(self._bases[name].shape[1])
+            else:
+                space = self.model.spaces[name]
+                human = space.project(repaired.space(name))
+                artistic = space.project(self.artistic_features.space(name))
+                self._bases[name] = space.basis
+                base[name] = self.artistic_features.space(name).copy()
             self.coefficients[name] = (human, artistic)
             scores.append(normalised_scores(human, space.eigenvalues))
             deltas.append(human - artistic)
@@ -112,7 +175,6 @@ class IdentityBlend:
         self._order_space = np.concatenate(spaces)[order]
         self._order_row = np.concatenate(rows)[order]
         self._order_delta = np.concatenate(deltas)[order]
-        base = {name: self.artistic_features.space(name).copy() for name in GEOMETRY_SPACES}
         self._checkpoints = {0: {name: v.copy() for name, v in base.items()}}
         for start in range(0, len(order), CHECKPOINT_SPACING):
             stop = min(start + CHECKPOINT_SPACING, len(order))
@@ -121,17 +183,22 @@ class IdentityBlend:
         self._current = {name: v.copy() for name, v in self._checkpoints[0].items()}
         self._taken = 0
 
+    def _prepare_baseline_texture(self) -> None:
+        space = self.model.texture
+        reference = space.average if self.mode == "transfer" else self.artistic_texture.tone
+        self._baseline_change = space.integrate(self.human_texture.tone - reference)
+
     def _apply(self, vectors, start: int, stop: int, sign: float) -> None:
         """Add (sign +1) or remove (−1) the components ranked [start, stop) to ``vectors``."""
         if stop <= start:
             return
         ranks = slice(start, stop)
-        for index, name in enumerate(GEOMETRY_SPACES):
+        for index, name in enumerate(self.spaces):
             mine = self._order_space[ranks] == index
             if mine.any():
                 add_components(
                     vectors[name],
-                    self.model.spaces[name].basis,
+                    self._bases[name],
                     self._order_row[ranks][mine],
                     sign * self._order_delta[ranks][mine],
                 )
@@ -142,13 +209,17 @@ class IdentityBlend:
 
     def selection(self, t: float) -> Selection:
         """Transferred coefficients per space at threshold t (identity-engineering mode)."""
-        total = {name: self.model.spaces[name].n_components for name in GEOMETRY_SPACES}
+        total = {
+            name: (self.model.texture if name == TEXTURE_SPACE else self.model.spaces[name]).n_components
+            for name in self.spaces
+        }
         if self.mode != "ie":
-            return Selection(dict.fromkeys(GEOMETRY_SPACES, 0), total)
+            return Selection(dict.fromkeys(self.spaces, 0), total)
         taken = self._order_space[: self.taken_count(t)]
-        return Selection({name: int((taken == i).sum()) for i, name in enumerate(GEOMETRY_SPACES)}, total)
+        return Selection({name: int((taken == i).sum()) for i, name in enumerate(self.spaces)}, total)
 
-    def _ie_features(self, t: float) -> GeometryFeatures:
+    def _advance(self, t: float) -> None:
+        """Bring the kept vectors to threshold t (identity-engineering mode)."""
         started = time.perf_counter()
         target = int(np.searchsorted(self._negated_scores, -t, side="left"))
         nearest = min(CHECKPOINT_SPACING * round(target / CHECKPOINT_SPACING), len(self._negated_scores))
@@ -164,8 +235,35 @@ class IdentityBlend:
         self._taken = target
         self.timings["selection"] = picked - started
         self.timings["pca"] = time.perf_counter() - picked
+
+    def _geometry(self, vectors) -> GeometryFeatures:
         n = self.model.reference.n_faces
-        return GeometryFeatures(self._current["logR"].reshape(n, 3), self._current["S"].reshape(n, 6))
+        return GeometryFeatures(vectors["logR"].reshape(n, 3), vectors["S"].reshape(n, 6))
+
+    def full_vectors(self, t: float) -> dict[str, np.ndarray]:
+        """Every space's vector at t recomputed from scratch (identity-engineering mode; for checks)."""
+        vectors = {name: vector.copy() for name, vector in self._checkpoints[0].items()}
+        self._apply(vectors, 0, self.taken_count(t), +1.0)
+        return vectors
+
+    def full_features(self, t: float) -> GeometryFeatures:
+        """The identity-engineering geometry features at t, recomputed from scratch (for checks)."""
+        return self._geometry(self.full_vectors(t))
+
+    def features_at(self, t: float) -> GeometryFeatures:
+        """The blended geometry features at t (identity-engineering mode), updated incrementally."""
+        self._advance(check_threshold(t))
+        return self._geometry(self._current)
+
+    def texture_change_at(self, t: float) -> np.ndarray | None:
+        """The identity change of S and V at t, (2, M) float64 at the working resolution's texels."""
+        if TEXTURE_SPACE not in self.spaces:
+            return None
+        t = check_threshold(t)
+        if self.mode == "ie":
+            self._advance(t)
+            return self._current[TEXTURE_SPACE].reshape(2, -1)
+        return (1.0 - t) * self._baseline_change
 
     def _baseline_gradients(self, t: float) -> np.ndarray:
         human, artistic = self.human_features, self.artistic_features
@@ -176,28 +274,14 @@ class IdentityBlend:
             )
             return features.gradients()
         identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
-        scaled = GeometryFeatures(
-            (1 - t) * human.log_rotation, identity + (1 - t) * (human.stretch - identity)
-        )
+        scaled = GeometryFeatures((1 - t) * human.log_rotation, identity + (1 - t) * (human.stretch - identity))
         return scaled.gradients() @ artistic.gradients()
-
-    def full_features(self, t: float) -> GeometryFeatures:
-        """The identity-engineering features at t, recomputed from scratch (for checks)."""
-        taken = self.taken_count(t)
-        vectors = {name: self.artistic_features.space(name).copy() for name in GEOMETRY_SPACES}
-        self._apply(vectors, 0, taken, +1.0)
-        n = self.model.reference.n_faces
-        return GeometryFeatures(vectors["logR"].reshape(n, 3), vectors["S"].reshape(n, 6))
-
-    def features_at(self, t: float) -> GeometryFeatures:
-        """The blended features at t (identity-engineering mode), updated incrementally."""
-        return self._ie_features(check_threshold(t))
 
     def vertices_at(self, t: float) -> np.ndarray:
         """Result vertex positions (9409, 3) float64 at threshold t."""
         t = check_threshold(t)
         if self.mode == "ie":
-            features = self._ie_features(t)
+            features = self.features_at(t)
             started = time.perf_counter()
             gradients = compose_gradients(features.log_rotation, features.stretch, self._gradients)
         else:
@@ -213,14 +297,32 @@ class IdentityBlend:
         self.timings["solve"] = time.perf_counter() - assembled
         return vertices
 
+    def texture_at(self, t: float) -> np.ndarray | None:
+        """Result texture (1024, 1024, 3) uint8 at threshold t, or the artistic face's colour as it is.
+
+        Returns an internal buffer that the next call overwrites; copy it to keep it.
+        """
+        change = self.texture_change_at(t)
+        if change is None:
+            self.timings["texture"] = 0.0
+            return self.artistic.texture
+        started = time.perf_counter()
+        work_map = self.model.texture.work_map
+        flat = self._delta.reshape(2, -1)
+        flat[:, work_map.texels] = change
+        artistic = self.artistic_texture
+        synthesise_rgb(
+            artistic.saturation, artistic.value, self._delta[0], self._delta[1], self._hue_coefficients, self.texture_image
+        )
+        self.timings["texture"] = time.perf_counter() - started
+        return self.texture_image
+
     def at(self, t: float) -> Face:
         """The result face at threshold t ∈ [0, 1]: t = 1 is the artistic face, t = 0 the most identity."""
         vertices = self.vertices_at(t)
-        return Face(
-            vertices=vertices,
-            faces=self.model.reference.faces,
-            uv=self.model.reference.uv,
-            texture=self.artistic.texture,
-            vertex_colors=self.artistic.vertex_colors,
-            name=f"{self.human.name} into {self.artistic.name} at t={t:g}",
-        )
+        texture = self.texture_at(t)
+        name = f"{self.human.name} into {self.artistic.name} at t={t:g}"
+        if TEXTURE_SPACE in self.spaces:
+            return Face(vertices, self.model.reference.faces, self.model.reference.uv, texture.copy(), name=name)
+        uv = self.artistic.uv if self.artistic.uv is not None else self.model.reference.uv
+        return Face(vertices, self.model.reference.faces, uv, texture, self.artistic.vertex_colors, name=name)

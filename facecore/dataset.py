@@ -9,6 +9,7 @@ import numpy as np
 from .errors import DatasetError, EmbodyError
 from .meshio import MESH_SUFFIXES, load_face
 from .reference import Reference, require_reference_topology
+from .texture import reference_layout_texture
 
 DATASET_SEED = 2014
 HELD_OUT_SEED_BASE = 1_000_000
@@ -35,13 +36,15 @@ def held_out_human(reference: Reference, index: int) -> np.ndarray:
     return sample_humans(reference, 1, HELD_OUT_SEED_BASE + index)[0]
 
 
-def folder_faces(reference: Reference, folder: str | Path) -> tuple[np.ndarray, list[Path]]:
+def folder_faces(reference: Reference, folder: str | Path) -> tuple[np.ndarray, list[Path], list]:
     """Every mesh in a folder, each in the reference topology.
 
     Returns
     -------
     vertices : (N, 9409, 3) float64
     files : list of Path, in the order of ``vertices``
+    textures : list of (H, W, 3) uint8 or None
+        Each face's texture in the reference UV layout (from an image, or its vertex colours).
 
     Raises
     ------
@@ -55,12 +58,13 @@ def folder_faces(reference: Reference, folder: str | Path) -> tuple[np.ndarray, 
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
     if len(files) < 3:
         raise DatasetError(f"holds {len(files)} meshes; a model needs at least 3", folder)
-    faces = []
+    faces, textures = [], []
     for file in files:
         try:
             face = load_face(file)
             require_reference_topology(face, file)
+            textures.append(reference_layout_texture(face, reference))
         except EmbodyError as error:
             raise DatasetError(error.problem, file) from None
         faces.append(face.vertices)
-    return np.stack(faces), files
+    return np.stack(faces), files, textures

@@ -16,6 +16,9 @@ from .reference import Reference, asset_path, load_reference
 
 DEMO_HUMAN_INDEX = 7
 DEMO_ASSET = "demo_faces.npz"
+DEMO_TEXTURES = ("demo_human.png", "demo_cartoon.png")
+CARTOON_HUE = 0.36
+"""The cartoon's skin hue, in turns: a pastel green."""
 
 EYE_LANDMARKS = (range(36, 42), range(42, 48))
 NOSE_LANDMARKS = range(27, 36)
@@ -56,15 +59,49 @@ def make_demo_faces(reference: Reference) -> tuple[np.ndarray, np.ndarray]:
     return held_out_human(reference, DEMO_HUMAN_INDEX), sculpt_cartoon(reference)
 
 
+def make_demo_textures(reference: Reference, human: np.ndarray, cartoon: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """1024² textures of the demo faces: the human's a held-out generated skin, the cartoon's a
+    smooth pastel-green skin with rosy cheeks and lips and dark brows, in its own colours."""
+    from .dataset import HELD_OUT_SEED_BASE
+    from .skin import skin_texture, texture_seed
+    from .texture import full_map, pad_outside, to_hsv, to_rgb
+
+    layout = full_map()
+    human_texture, _ = skin_texture(human, reference.landmarks, layout, texture_seed(DEMO_HUMAN_INDEX, HELD_OUT_SEED_BASE))
+    base, _ = skin_texture(cartoon, reference.landmarks, layout, (DEMO_HUMAN_INDEX, 4242))
+    hsv = to_hsv(base).astype(np.float64)
+    reddish = np.clip(1.0 - np.abs(((hsv[..., 0] + 0.5) % 1.0) - 0.5) / 0.08, 0, 1) * (hsv[..., 1] > 0.45)
+    hsv[..., 0] = (CARTOON_HUE - 0.36 * reddish) % 1.0
+    hsv[..., 1] = np.clip(0.45 * hsv[..., 1] + 0.12, 0, 1)
+    hsv[..., 2] = np.clip(0.55 + 0.45 * hsv[..., 2], 0, 1)
+    cartoon_texture = pad_outside(to_rgb(hsv), layout.mask)
+    return human_texture, cartoon_texture
+
+
 @functools.lru_cache(maxsize=1)
 def _demo_arrays() -> tuple[np.ndarray, np.ndarray]:
     with np.load(asset_path(DEMO_ASSET).open("rb")) as data:
         return data["human"].astype(np.float64), data["artistic"].astype(np.float64)
 
 
+@functools.lru_cache(maxsize=1)
+def _demo_textures() -> tuple[np.ndarray, np.ndarray]:
+    from PIL import Image
+
+    textures = []
+    for name in DEMO_TEXTURES:
+        with asset_path(name).open("rb") as stream:
+            textures.append(np.asarray(Image.open(stream).convert("RGB"), dtype=np.uint8))
+    return tuple(textures)
+
+
 def demo_faces() -> tuple[Face, Face]:
-    """The embedded default faces ``(human, artistic)``, in the reference topology."""
+    """The embedded default faces ``(human, artistic)``, textured, in the reference topology."""
     reference = load_reference()
     human, artistic = _demo_arrays()
+    human_texture, artistic_texture = _demo_textures()
     make = functools.partial(Face, faces=reference.faces, uv=reference.uv)
-    return make(vertices=human.copy(), name="demo human"), make(vertices=artistic.copy(), name="demo cartoon")
+    return (
+        make(vertices=human.copy(), texture=human_texture, name="demo human"),
+        make(vertices=artistic.copy(), texture=artistic_texture, name="demo cartoon"),
+    )

@@ -28,9 +28,12 @@ from .errors import ModelError
 from .gradients import GeometryFeatures, RestFrames
 from .reference import Reference, load_reference
 from .solve import PoissonSolver
+from .skin import SKIN_GENERATOR, dataset_tones, texture_seed
 from .spaces import PCASpace, fit_pca
+from .texture import TexelMap, TextureSpace, fit_texture_space, texture_tone
 
-MODEL_FORMAT = 1
+MODEL_FORMAT = 2
+TEXTURE_RESOLUTION = 256
 DEFAULT_FACES = 400
 N_COMPONENTS = 99
 GEOMETRY_SPACES = ("logR", "S")
@@ -88,6 +91,7 @@ class FaceModel:
     key: str
     turned_over: str
     laplacian: sp.csr_matrix = field(repr=False)
+    texture: TextureSpace | None = None
 
     def features(self, vertices: np.ndarray) -> GeometryFeatures:
         """Geometry features (log R, S) of a face in the reference topology, relative to the average."""
@@ -133,6 +137,13 @@ class FaceModel:
         total += self.solver.weighted_hat.nbytes + self.laplacian.data.nbytes * 3
         return total
 
+    @property
+    def texture_bytes(self) -> int:
+        """Bytes held by the texture space (0 without one)."""
+        if self.texture is None:
+            return 0
+        return self.texture.projectors.nbytes + self.texture.images.nbytes + self.texture.average.nbytes
+
 
 WEIGHTINGS = ("area", "uniform")
 TURNED_OVER_HANDLING = ("repair", "keep")
@@ -152,6 +163,7 @@ def _inputs_key(
         "components": N_COMPONENTS,
         "weighting": weighting,
         "turned_over": [turned_over, TURNED_OVER_ANGLE],
+        "texture": [TEXTURE_RESOLUTION, SKIN_GENERATOR],
     }
     if files is None:
         description.update(n_faces=n_faces, seed=seed)
@@ -160,8 +172,9 @@ def _inputs_key(
     return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
 
 
-def _assemble(reference, average, spaces, n_faces, source, key, turned_over) -> FaceModel:
+def _assemble(reference, average, spaces, n_faces, source, key, turned_over, texture=None) -> FaceModel:
     return FaceModel(
+        texture=texture,
         reference=reference,
         average=average,
         spaces=spaces,
@@ -210,6 +223,7 @@ def build_model(
         raise ValueError(f"weighting must be in {WEIGHTINGS} and turned_over in {TURNED_OVER_HANDLING}")
     progress = progress or _no_progress
     reference = load_reference()
+    textures = None
     if faces_dir is None:
         if n_faces < N_COMPONENTS + 1:
             raise ValueError(f"a sampled dataset needs at least {N_COMPONENTS + 1} faces")
@@ -217,7 +231,7 @@ def build_model(
         source = f"{n_faces} humans sampled from the ICT identity model (seed {seed})"
         key = _inputs_key(reference, n_faces, seed, None, weighting, turned_over)
     else:
-        faces, files = folder_faces(reference, faces_dir)
+        faces, files, textures = folder_faces(reference, faces_dir)
         n_faces = len(faces)
         source = f"{n_faces} faces from {Path(faces_dir).resolve()}"
         key = _inputs_key(reference, n_faces, seed, files, weighting, turned_over)
@@ -232,7 +246,7 @@ def build_model(
         logr[index] = features.log_rotation.ravel()
         stretch[index] = features.stretch.ravel()
         if index % 20 == 0:
-            progress(0.05 + 0.6 * index / n_faces, f"gradients of face {index + 1}/{n_faces}")
+            progress(0.05 + 0.3 * index / n_faces, f"gradients of face {index + 1}/{n_faces}")
 
     if weighting == "area":
         area_weight = provisional.rest.areas / provisional.rest.areas.mean()
@@ -241,10 +255,26 @@ def build_model(
     components = min(N_COMPONENTS, n_faces - 1)
     spaces = {}
     for offset, (name, samples) in enumerate((("logR", logr), ("S", stretch))):
-        progress(0.7 + 0.15 * offset, f"PCA of the {name} space")
+        progress(0.36 + 0.04 * offset, f"PCA of the {name} space")
         spaces[name] = fit_pca(samples, components, np.repeat(area_weight, SPACE_WIDTH[name]))
+    del logr, stretch
+
+    work_map = TexelMap.of(reference.uv, reference.faces, TEXTURE_RESOLUTION)
+    if textures is None:
+        seeds = [texture_seed(index, seed) for index in range(n_faces)]
+        tones = dataset_tones(
+            faces, seeds, TEXTURE_RESOLUTION, lambda f: progress(0.45 + 0.4 * f, "generating skin textures")
+        )
+    elif all(texture is not None for texture in textures):
+        tones = np.stack([texture_tone(texture, work_map) for texture in textures])
+    else:
+        tones = None
+    texture = None
+    if tones is not None:
+        progress(0.88, "PCA of the texture space")
+        texture, _, _ = fit_texture_space(tones, work_map, components)
     progress(1.0, "model built")
-    return FaceModel(**{**provisional.__dict__, "spaces": spaces})
+    return FaceModel(**{**provisional.__dict__, "spaces": spaces, "texture": texture})
 
 
 def default_cache_dir() -> Path:
@@ -269,6 +299,16 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
         "turned_over": np.array(model.turned_over),
         "average": model.average,
     }
+    if model.texture is not None:
+        arrays.update(
+            {
+                "tex.resolution": np.array(model.texture.resolution),
+                "tex.average": model.texture.average,
+                "tex.eigenvalues": model.texture.eigenvalues,
+                "tex.projectors": model.texture.projectors,
+                "tex.images": model.texture.images,
+            }
+        )
     for name, space in model.spaces.items():
         arrays.update(
             {
@@ -339,8 +379,28 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
         raise ModelError("model's average face is invalid", path)
     if turned_over not in TURNED_OVER_HANDLING:
         raise ModelError(f"model's turned-over handling {turned_over!r} is unknown", path)
+    texture = None
+    if "tex.images" in arrays:
+        work_map = TexelMap.of(reference.uv, reference.faces, int(arrays["tex.resolution"]))
+        texture = TextureSpace(
+            work_map=work_map,
+            average=arrays["tex.average"],
+            eigenvalues=arrays["tex.eigenvalues"],
+            projectors=arrays["tex.projectors"],
+            images=arrays["tex.images"],
+        )
+        expected = (len(texture.eigenvalues), 2, work_map.count)
+        if texture.images.shape != expected or texture.projectors.shape != expected:
+            raise ModelError("model's texture space has the wrong shape", path)
     return _assemble(
-        reference, average, spaces, int(arrays["n_faces"]), str(arrays["source"]), str(arrays["key"]), turned_over
+        reference,
+        average,
+        spaces,
+        int(arrays["n_faces"]),
+        str(arrays["source"]),
+        str(arrays["key"]),
+        turned_over,
+        texture,
     )
 
 
@@ -371,7 +431,7 @@ def load_model(
     if faces_dir is None:
         key = _inputs_key(reference, n_faces, DATASET_SEED, None)
     else:
-        _, files = folder_faces(reference, faces_dir)
+        _, files, _ = folder_faces(reference, faces_dir)
         key = _inputs_key(reference, len(files), DATASET_SEED, files)
     target = cache_path(key)
     if target.exists() and not rebuild:

@@ -85,7 +85,8 @@ def fit_pca(samples: np.ndarray, n_components: int, weights: np.ndarray | None =
 
     Parameters
     ----------
-    samples : (N, D) float64
+    samples : (N, D) float64 or float32
+        float32 samples stay float32 for the Gram matrix (half the memory and time).
     n_components : int
         At most N − 1.
     weights : (D,) float64, optional
@@ -95,20 +96,22 @@ def fit_pca(samples: np.ndarray, n_components: int, weights: np.ndarray | None =
     -------
     PCASpace
     """
-    samples = np.asarray(samples, np.float64)
+    samples = np.asarray(samples)
+    if samples.dtype != np.float32:
+        samples = samples.astype(np.float64)
     count, dimension = samples.shape
     if not 1 <= n_components <= count - 1:
         raise ValueError(f"n_components must be in [1, {count - 1}] for {count} samples")
     weights = np.ones(dimension) if weights is None else np.asarray(weights, np.float64)
-    mean = samples.mean(axis=0)
-    scaled = (samples - mean) * np.sqrt(weights)
-    gram = scaled @ scaled.T
+    mean = samples.mean(axis=0, dtype=np.float64)
+    scaled = (samples - mean.astype(samples.dtype)) * np.sqrt(weights).astype(samples.dtype)
+    gram = (scaled @ scaled.T).astype(np.float64)
     values, vectors = np.linalg.eigh(gram)
     order = np.argsort(values)[::-1][:n_components]
     values, vectors = np.maximum(values[order], 0.0), vectors[:, order]
     singular = np.sqrt(values)
     safe = np.where(singular > 1e-12 * max(singular[0], 1e-300), singular, np.inf)
-    directions = (vectors.T @ scaled) / safe[:, None]
+    directions = (vectors.T.astype(scaled.dtype) @ scaled) / safe[:, None]
     basis = directions / np.sqrt(weights)
     return PCASpace(
         mean=mean,

@@ -20,7 +20,7 @@ def test_threshold_one_returns_the_artistic_face(blend, demo):
     result = blend.at(1.0)
     assert np.abs(result.vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
     assert np.array_equal(result.faces, artistic.faces)
-    assert blend.selection(1.0).transferred == {"logR": 0, "S": 0}
+    assert blend.selection(1.0).transferred == {"logR": 0, "S": 0, "tex": 0}
 
 
 def test_threshold_zero_with_the_same_face_returns_it(model, demo):
@@ -30,13 +30,13 @@ def test_threshold_zero_with_the_same_face_returns_it(model, demo):
 
 
 def test_threshold_zero_takes_every_coefficient_from_the_human(blend):
-    assert blend.selection(0.0).transferred == {"logR": 99, "S": 99}
+    assert blend.selection(0.0).transferred == {"logR": 99, "S": 99, "tex": 99}
 
 
 def test_lowering_t_only_adds_coefficients_and_moves_toward_the_human(blend, model):
     previous_taken = set()
     distances = []
-    human_projection = {name: h for name, (h, _) in blend.coefficients.items()}
+    human_projection = {name: blend.coefficients[name][0] for name in ("logR", "S")}
     for t in np.linspace(1.0, 0.0, 41):
         taken = set(np.flatnonzero(blend.scores > t))
         assert previous_taken <= taken
@@ -120,5 +120,5 @@ def test_unknown_mode_and_wrong_topology_are_refused(model, demo, reference):
 
 def test_timings_cover_every_stage(blend):
     blend.at(0.3)
-    assert set(blend.timings) == {"selection", "pca", "rotations", "rhs", "solve"}
+    assert set(blend.timings) == {"selection", "pca", "rotations", "rhs", "solve", "texture"}
     assert all(seconds >= 0 for seconds in blend.timings.values())

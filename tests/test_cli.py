@@ -113,6 +113,8 @@ def test_bench_json_reports_every_stage(model_file):
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert set(report["sweep_stages"]) == {"selection", "pca", "rotations", "rhs", "solve"}
+    assert set(report["full_update"]["sweep_stages"]) == {"selection", "pca", "rotations", "rhs", "solve", "texture"}
+    assert report["full_update"]["texture_size"] == [1024, 1024]
     for key in ("sweep", "jumps", "bare_back_substitution", "plain_reference_sweep"):
         assert report[key]["n"] == 200 and report[key]["median_ms"] > 0
     assert report["plain_agreement_cm"] < 1e-6

@@ -12,7 +12,7 @@ from facecore.reference import require_reference_topology
 
 
 def test_obj_round_trip_keeps_vertices_order_and_uvs(demo, tmp_path):
-    _, artistic = demo
+    artistic = facecore.Face(demo[1].vertices, demo[1].faces, demo[1].uv)
     written = save_obj(artistic, tmp_path / "cartoon.obj")
     assert written == [tmp_path / "cartoon.obj"]
     again = load_face(tmp_path / "cartoon.obj")

@@ -36,7 +36,7 @@ def test_moving_the_slider_changes_only_the_result(window, qtbot, demo):
     assert np.allclose(after, window.blend.vertices_at(0.0))
     assert np.array_equal(np.array(window.human_view.mesh.points), human_before)
     assert np.allclose(window.artistic_view.mesh.points, artistic.vertices)
-    assert "transferred: logR 99/99, S 99/99" in window.statusBar().currentMessage()
+    assert "transferred: logR 99/99, S 99/99, tex 99/99" in window.statusBar().currentMessage()
 
 
 def test_window_renders_the_faces(window, qtbot):

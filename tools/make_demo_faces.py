@@ -1,14 +1,19 @@
-"""Write the embedded demo faces to ``assets/demo_faces.npz`` (development tool, run once)."""
+"""Write the embedded demo faces and their textures to ``assets/`` (development tool, run once)."""
 
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
-from facecore.demo import DEMO_ASSET, make_demo_faces
+from facecore.demo import DEMO_ASSET, DEMO_TEXTURES, make_demo_faces, make_demo_textures
 from facecore.reference import load_reference
 
 if __name__ == "__main__":
-    human, artistic = make_demo_faces(load_reference())
-    target = Path(__file__).resolve().parents[1] / "assets" / DEMO_ASSET
-    np.savez_compressed(target, human=human.astype(np.float32), artistic=artistic.astype(np.float32))
-    print(f"wrote {target} ({target.stat().st_size / 1e3:.0f} kB)")
+    reference = load_reference()
+    human, artistic = make_demo_faces(reference)
+    folder = Path(__file__).resolve().parents[1] / "assets"
+    np.savez_compressed(folder / DEMO_ASSET, human=human.astype(np.float32), artistic=artistic.astype(np.float32))
+    for name, texture in zip(DEMO_TEXTURES, make_demo_textures(reference, human, artistic)):
+        Image.fromarray(texture).save(folder / name, optimize=True)
+    for name in (DEMO_ASSET, *DEMO_TEXTURES):
+        print(f"wrote {folder / name} ({(folder / name).stat().st_size / 1e3:.0f} kB)")

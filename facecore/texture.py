@@ -1,0 +1,420 @@
+"""Texture space: the reference UV layout as texels, HSV tone gradients, Poisson integration and
+the fixed-hue synthesis that keeps a slider update within milliseconds.
+
+Textures live in the reference UV layout (UV tile [0, 1]², image row 0 at v = 1), 1024² sRGB.
+The identity is carried by the gradients of the S and V channels against the average human
+texture (paper 3.2 and 5.2); H stays the artistic face's. Because the Poisson reconstruction is
+linear, each PCA component is integrated once at model build, and an update only adds a few
+precomputed images, upsamples the sum and converts to RGB with the hue fixed:
+
+    channel_c = V · (1 − S · k_c(H)),   k_c(H) = clamp(min(m, 4 − m), 0, 1),  m = (n_c + H/60°) mod 6
+
+with n = 5, 3, 1 for R, G, B; k is computed once per artistic face (and human-hue amount).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.ndimage as ndi
+import scipy.sparse as sp
+from skimage.color import hsv2rgb, rgb2hsv
+
+from .solve import CholeskyFactor
+
+TEXTURE_SIZE = 1024
+FLAT_SKIN = np.array([222, 184, 160], np.uint8)
+"""The flat default colour of a face without a texture."""
+
+
+@numba.njit(cache=True)
+def _rasterise(pixel_uv, faces, size, triangle, bary):
+    for t in range(faces.shape[0]):
+        x0, y0 = pixel_uv[faces[t, 0], 0], pixel_uv[faces[t, 0], 1]
+        x1, y1 = pixel_uv[faces[t, 1], 0], pixel_uv[faces[t, 1], 1]
+        x2, y2 = pixel_uv[faces[t, 2], 0], pixel_uv[faces[t, 2], 1]
+        det = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if det == 0.0:
+            continue
+        col_lo = max(0, int(np.floor(min(x0, x1, x2))))
+        col_hi = min(size - 1, int(np.ceil(max(x0, x1, x2))))
+        row_lo = max(0, int(np.floor(min(y0, y1, y2))))
+        row_hi = min(size - 1, int(np.ceil(max(y0, y1, y2))))
+        for row in range(row_lo, row_hi + 1):
+            for col in range(col_lo, col_hi + 1):
+                b1 = ((col - x0) * (y2 - y0) - (x2 - x0) * (row - y0)) / det
+                b2 = ((x1 - x0) * (row - y0) - (col - x0) * (y1 - y0)) / det
+                b0 = 1.0 - b1 - b2
+                if b0 >= -1e-9 and b1 >= -1e-9 and b2 >= -1e-9 and triangle[row, col] < 0:
+                    triangle[row, col] = t
+                    bary[row, col, 0] = b0
+                    bary[row, col, 1] = b1
+                    bary[row, col, 2] = b2
+
+
+@dataclass(frozen=True, eq=False)
+class TexelMap:
+    """Which triangle, at which barycentric coordinates, each texel centre of the UV layout hits.
+
+    Attributes
+    ----------
+    size : int
+        The image is ``size × size``.
+    mask : (size, size) bool
+        Texels inside the layout.
+    texels : (M,) int64
+        Flat indices of the masked texels, row-major.
+    triangles : (M,) int64
+    bary : (M, 3) float64
+    faces : (T, 3) int64
+    """
+
+    size: int
+    mask: np.ndarray
+    texels: np.ndarray
+    triangles: np.ndarray
+    bary: np.ndarray
+    faces: np.ndarray
+
+    @classmethod
+    def of(cls, uv: np.ndarray, faces: np.ndarray, size: int) -> "TexelMap":
+        """Rasterise a UV layout (n, 2) with triangles (T, 3) at ``size × size``."""
+        pixel_uv = np.empty_like(np.asarray(uv, np.float64))
+        pixel_uv[:, 0] = uv[:, 0] * size - 0.5
+        pixel_uv[:, 1] = (1.0 - uv[:, 1]) * size - 0.5
+        triangle = np.full((size, size), -1, np.int64)
+        bary = np.zeros((size, size, 3))
+        _rasterise(pixel_uv, np.asarray(faces, np.int64), size, triangle, bary)
+        mask = triangle >= 0
+        texels = np.flatnonzero(mask)
+        return cls(size, mask, texels, triangle.ravel()[texels], bary.reshape(-1, 3)[texels], faces)
+
+    @property
+    def count(self) -> int:
+        return len(self.texels)
+
+    def interpolate(self, values: np.ndarray) -> np.ndarray:
+        """Per-vertex values (n, C) at every masked texel, (M, C) float64."""
+        corners = np.asarray(values, np.float64)[self.faces[self.triangles]]
+        return np.einsum("mk,mkc->mc", self.bary, corners)
+
+    def to_image(self, values: np.ndarray, fill=0.0) -> np.ndarray:
+        """Masked texel values (M, C) as an image (size, size, C), ``fill`` outside the mask."""
+        values = np.asarray(values)
+        image = np.empty((self.size * self.size,) + values.shape[1:], values.dtype)
+        image[...] = fill
+        image[self.texels] = values
+        return image.reshape((self.size, self.size) + values.shape[1:])
+
+
+def pad_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Fill texels outside ``mask`` with the nearest texel inside it, so filtering at UV borders
+    and seams never picks up the background."""
+    _, (rows, cols) = ndi.distance_transform_edt(~mask, return_indices=True)
+    return image[rows, cols]
+
+
+def to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """sRGB uint8 (..., 3) to HSV float32 in [0, 1] (scikit-image's convention)."""
+    return rgb2hsv(np.asarray(rgb)).astype(np.float32)
+
+
+def to_rgb(hsv: np.ndarray) -> np.ndarray:
+    """HSV in [0, 1] (..., 3) to sRGB uint8."""
+    return np.clip(np.round(hsv2rgb(np.clip(hsv, 0, 1)) * 255), 0, 255).astype(np.uint8)
+
+
+def hue_coefficients(hue: np.ndarray) -> np.ndarray:
+    """k_c(H) for R, G, B: (..., 3) float32, with each channel = V · (1 − S · k_c)."""
+    sector = np.asarray(hue, np.float64)[..., None] * 6.0
+    m = np.mod(np.array([5.0, 3.0, 1.0]) + sector, 6.0)
+    return np.clip(np.minimum(m, 4.0 - m), 0.0, 1.0).astype(np.float32)
+
+
+def blend_hue(artistic: np.ndarray, human: np.ndarray, amount: float) -> np.ndarray:
+    """Move hue (in turns, [0, 1)) toward the human's along the shorter arc by amount²."""
+    difference = np.mod(np.asarray(human, np.float64) - artistic + 0.5, 1.0) - 0.5
+    return np.mod(artistic + amount**2 * difference, 1.0).astype(np.float32)
+
+
+def resize_texture(image: np.ndarray, size: int) -> np.ndarray:
+    """An RGB image resized to ``size × size`` by area averaging (down) or bilinear (up)."""
+    from skimage.transform import resize
+
+    if image.shape[:2] == (size, size):
+        return np.asarray(image)
+    scaled = resize(image, (size, size), order=1, anti_aliasing=image.shape[0] > size, preserve_range=True)
+    return np.clip(np.round(scaled), 0, 255).astype(np.uint8)
+
+
+def downsample(channel: np.ndarray, size: int) -> np.ndarray:
+    """A (S, S) channel block-averaged to (size, size); S must be a multiple of size."""
+    factor = channel.shape[0] // size
+    return channel.reshape(size, factor, size, factor).mean(axis=(1, 3))
+
+
+class GradientDomain:
+    """Image gradients over the masked texels of a working-resolution layout, and their inverse.
+
+    The features of a channel are its forward differences along x and y wherever both texels
+    are inside the mask. ``integrate`` solves the Poisson problem min ‖D f − g‖² (Neumann
+    boundary, with a vanishing 1e-9 ‖f‖² term fixing each island's constant), prefactored once.
+
+    Parameters
+    ----------
+    texel_map : TexelMap
+    """
+
+    def __init__(self, texel_map: TexelMap):
+        self.texel_map = texel_map
+        size = texel_map.size
+        index = np.full(size * size, -1, np.int64)
+        index[texel_map.texels] = np.arange(texel_map.count)
+        grid = index.reshape(size, size)
+        pairs = []
+        for a, b in ((grid[:, :-1], grid[:, 1:]), (grid[:-1, :], grid[1:, :])):
+            valid = (a >= 0) & (b >= 0)
+            pairs.append(np.stack([a[valid], b[valid]], axis=1))
+        self.edges = np.concatenate(pairs)
+        count = len(self.edges)
+        rows = np.repeat(np.arange(count), 2)
+        values = np.tile([-1.0, 1.0], count)
+        self.difference = sp.csr_matrix((values, (rows, self.edges.ravel())), shape=(count, texel_map.count))
+        normal = (self.difference.T @ self.difference + 1e-9 * sp.identity(texel_map.count)).tocsc()
+        self._factor = CholeskyFactor(normal)
+        self._transpose = self.difference.T.tocsr()
+
+    @property
+    def n_edges(self) -> int:
+        return len(self.edges)
+
+    def gradients(self, values: np.ndarray) -> np.ndarray:
+        """Differences (E,) or (E, C) of masked texel values (M,) or (M, C)."""
+        return self.difference @ values
+
+    def integrate(self, gradients: np.ndarray) -> np.ndarray:
+        """Masked texel values (M, C) whose differences best match ``gradients`` (E, C)."""
+        rhs = np.ascontiguousarray(self._transpose @ np.asarray(gradients, np.float64).reshape(self.n_edges, -1))
+        return self._factor.solve(rhs)
+
+
+@functools.lru_cache(maxsize=4)
+def _bilinear_taps(full: int, work: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each full-resolution index: the two working-resolution neighbours and the weight of the second."""
+    position = (np.arange(full) + 0.5) * (work / full) - 0.5
+    low = np.floor(position).astype(np.int64)
+    weight = np.where(low < 0, 0.0, np.where(low >= work - 1, 0.0, position - low))
+    return np.clip(low, 0, work - 1), np.clip(low + 1, 0, work - 1), weight.astype(np.float32)
+
+
+@numba.njit(cache=True, fastmath=True, parallel=True)
+def _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out):
+    # Rows are split over the cores: this pass over 1024² texels is the one memory- and
+    # compute-heavy step of an update (measured: 8.6 ms on one core, 4.0 ms on two).
+    full = saturation.shape[0]
+    work = delta_s.shape[0]
+    one, zero, byte, half = np.float32(1.0), np.float32(0.0), np.float32(255.0), np.float32(0.5)
+    for row in numba.prange(full):
+        ya, yb, fy = lo[row], hi[row], frac[row]
+        row_s = np.empty(work, np.float32)
+        row_v = np.empty(work, np.float32)
+        for j in range(work):
+            row_s[j] = delta_s[ya, j] + fy * (delta_s[yb, j] - delta_s[ya, j])
+            row_v[j] = delta_v[ya, j] + fy * (delta_v[yb, j] - delta_v[ya, j])
+        for col in range(full):
+            xa, xb, fx = lo[col], hi[col], frac[col]
+            s = min(max(saturation[row, col] + row_s[xa] + fx * (row_s[xb] - row_s[xa]), zero), one)
+            v = min(max(value[row, col] + row_v[xa] + fx * (row_v[xb] - row_v[xa]), zero), one)
+            scale = byte * v
+            out[row, col, 0] = np.int32(scale * (one - s * coefficients[row, col, 0]) + half)
+            out[row, col, 1] = np.int32(scale * (one - s * coefficients[row, col, 1]) + half)
+            out[row, col, 2] = np.int32(scale * (one - s * coefficients[row, col, 2]) + half)
+    return out
+
+
+def synthesise_rgb(saturation, value, delta_s, delta_v, coefficients, out):
+    """Fixed-hue synthesis at full resolution.
+
+    Adds the bilinearly upsampled identity change (working resolution) to the artistic face's
+    S and V and writes sRGB bytes into ``out``.
+
+    Parameters
+    ----------
+    saturation, value : (F, F) float32
+        The artistic face's S and V at full resolution.
+    delta_s, delta_v : (W, W) float32
+        The identity change at working resolution.
+    coefficients : (F, F, 3) float32
+        k_c(H) of the artistic (or blended) hue.
+    out : (F, F, 3) uint8
+
+    Returns
+    -------
+    out
+    """
+    lo, hi, frac = _bilinear_taps(saturation.shape[0], delta_s.shape[0])
+    return _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out)
+
+
+@functools.lru_cache(maxsize=1)
+def full_map() -> TexelMap:
+    """The reference UV layout at full texture resolution (rasterised once per process)."""
+    from .reference import load_reference
+
+    reference = load_reference()
+    return TexelMap.of(reference.uv, reference.faces, TEXTURE_SIZE)
+
+
+def reference_layout_texture(face, reference) -> np.ndarray | None:
+    """A reference-topology face's colour as a 1024² sRGB texture in the reference UV layout.
+
+    From its image texture (resampled through its own UVs when they differ from the
+    reference's) or from its vertex colours; ``None`` for a face with neither.
+    """
+    layout = full_map()
+    if face.texture is not None and face.uv is not None:
+        if np.allclose(face.uv, reference.uv, atol=1e-6):
+            return resize_texture(face.texture[..., :3], TEXTURE_SIZE)
+        uv = layout.interpolate(face.uv)
+        height, width = face.texture.shape[:2]
+        rows = (1.0 - uv[:, 1]) * height - 0.5
+        cols = uv[:, 0] * width - 0.5
+        sampled = np.stack(
+            [ndi.map_coordinates(face.texture[..., c].astype(np.float32), [rows, cols], order=1, mode="nearest")
+             for c in range(3)],
+            axis=1,
+        )
+        colours = np.clip(np.round(sampled), 0, 255).astype(np.uint8)
+    elif face.vertex_colors is not None:
+        colours = np.clip(np.round(layout.interpolate(face.vertex_colors[:, :3])), 0, 255).astype(np.uint8)
+    else:
+        return None
+    return pad_outside(layout.to_image(colours), layout.mask)
+
+
+def texture_tone(texture: np.ndarray, work_map: TexelMap) -> np.ndarray:
+    """S and V (2, M) of an sRGB texture in the reference layout, at the working resolution."""
+    image = resize_texture(np.asarray(texture, np.uint8)[..., :3], TEXTURE_SIZE)
+    hsv = to_hsv(image)
+    return np.stack([downsample(hsv[..., c], work_map.size).ravel()[work_map.texels] for c in (1, 2)])
+
+
+@dataclass(frozen=True, eq=False)
+class FaceTexture:
+    """A face's texture split the way the texture space uses it.
+
+    Attributes
+    ----------
+    hue, saturation, value : (F, F) float32
+        HSV at full resolution (F = 1024), in [0, 1].
+    tone : (2, M) float64
+        S and V block-averaged to the working resolution, at its masked texels.
+    """
+
+    hue: np.ndarray
+    saturation: np.ndarray
+    value: np.ndarray
+    tone: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class TextureSpace:
+    """The PCA space of S and V gradients against the average texture, with every component
+    already integrated back to texel values.
+
+    Attributes
+    ----------
+    work_map : TexelMap
+        The reference UV layout at the working resolution.
+    average : (2, M) float32
+        Per-texel mean S and V of the dataset (working resolution).
+    eigenvalues : (K,) float64
+    projectors : (K, 2, M) float32
+        Dᵀφ_i per channel: a coefficient is V_i = Σ_channels projector · (tone − average),
+        equal to φ_iᵀ(∇tone − ∇average) because the dataset's mean gradient is ∇average.
+    images : (K, 2, M) float32
+        (DᵀD)⁻¹Dᵀφ_i: component i integrated to S and V texel values (the Poisson solve, once).
+    """
+
+    work_map: TexelMap
+    average: np.ndarray
+    eigenvalues: np.ndarray
+    projectors: np.ndarray
+    images: np.ndarray
+
+    @property
+    def n_components(self) -> int:
+        return len(self.eigenvalues)
+
+    @property
+    def resolution(self) -> int:
+        return self.work_map.size
+
+    def split(self, texture: np.ndarray) -> FaceTexture:
+        """HSV of an sRGB texture in the reference layout (resized to 1024² if needed)."""
+        image = resize_texture(np.asarray(texture, np.uint8)[..., :3], TEXTURE_SIZE)
+        hsv = to_hsv(image)
+        tone = np.stack([downsample(hsv[..., c], self.resolution).ravel()[self.work_map.texels] for c in (1, 2)])
+        return FaceTexture(hsv[..., 0], hsv[..., 1], hsv[..., 2], tone)
+
+    def project(self, tone: np.ndarray) -> np.ndarray:
+        """Coefficients (K,) of a face's working-resolution tone (2, M)."""
+        centred = (np.asarray(tone, np.float64) - self.average).astype(np.float32)
+        return np.einsum("kcm,cm->k", self.projectors, centred, dtype=np.float64)
+
+    @functools.cached_property
+    def domain(self) -> "GradientDomain":
+        """The Poisson solver of the working layout (factored on first use, about a second)."""
+        return GradientDomain(self.work_map)
+
+    def integrate(self, tone_difference: np.ndarray) -> np.ndarray:
+        """The Poisson reconstruction (2, M) of the gradients of a tone difference (2, M)."""
+        gradients = self.domain.gradients(np.asarray(tone_difference, np.float64).T)
+        return self.domain.integrate(gradients).T
+
+    def tone_image(self, tone: np.ndarray) -> np.ndarray:
+        """Masked (2, M) tone values as (2, R, R) float32 images, zero outside the mask."""
+        return np.stack([self.work_map.to_image(channel.astype(np.float32), 0.0) for channel in tone])
+
+
+def fit_texture_space(tones: np.ndarray, work_map: TexelMap, n_components: int, progress=None):
+    """PCA of the dataset's S and V gradients, and each component integrated once.
+
+    Parameters
+    ----------
+    tones : (N, 2, M) float32
+        The dataset's S and V at the masked texels of ``work_map``.
+    work_map : TexelMap
+    n_components : int
+
+    Returns
+    -------
+    space : TextureSpace
+    gradient_space : PCASpace
+        The space in the gradient domain itself (kept only by tests and measurements).
+    domain : GradientDomain
+    """
+    from .spaces import fit_pca
+
+    domain = GradientDomain(work_map)
+    average = tones.mean(axis=0)
+    features = np.concatenate(
+        [domain.gradients((tones[:, channel] - average[channel]).T).T for channel in (0, 1)], axis=1
+    )
+    gradient_space = fit_pca(features, n_components)
+    edges = domain.n_edges
+    basis = gradient_space.basis.astype(np.float64)
+    per_channel = [basis[:, channel * edges : (channel + 1) * edges] for channel in (0, 1)]
+    projectors = np.stack([(domain.difference.T @ part.T).T for part in per_channel], axis=1)
+    images = np.stack([domain.integrate(part.T).T for part in per_channel], axis=1)
+    space = TextureSpace(
+        work_map=work_map,
+        average=average.astype(np.float32),
+        eigenvalues=gradient_space.eigenvalues,
+        projectors=projectors.astype(np.float32),
+        images=images.astype(np.float32),
+    )
+    return space, gradient_space, domain
