@@ -11,6 +11,7 @@ import json
 import os
 import sys
 import traceback
+from pathlib import Path
 
 EXIT_ERROR = 1
 EXIT_INTERNAL = 3
@@ -65,6 +66,7 @@ def _command_blend(args) -> int:
     from facecore.blend import check_threshold
 
     check_threshold(args.threshold)
+    facecore.blend.check_amount(args.human_hue)
     facecore.meshio.check_output_path(args.output)
     if not args.demo and (args.human is None or args.artistic is None):
         raise facecore.ParameterError("give both --human and --artistic, or --demo for the embedded faces")
@@ -75,7 +77,7 @@ def _command_blend(args) -> int:
         if path:
             facecore.reference.require_reference_topology(face, path)
     model = _load_model(args)
-    blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode)
+    blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
     written = facecore.save_obj(result, args.output)
     counts = blend.selection(args.threshold).transferred
@@ -95,6 +97,28 @@ def _command_bench(args) -> int:
         progress=None if args.json else (lambda message: print(f"... {message}", file=sys.stderr)),
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
+def _command_dataset_sheet(args) -> int:
+    import facecore
+    from facecore.dataset import DATASET_SEED, sample_humans
+    from facecore.skin import skin_texture, texture_seed
+    from facecore.texture import TexelMap
+
+    from app.render import render_sheet, save_png
+
+    facecore.meshio.check_output_path(args.output.with_suffix(".obj"))
+    reference = facecore.load_reference()
+    layout = TexelMap.of(reference.uv, reference.faces, args.resolution)
+    faces, titles = [], []
+    for index, vertices in enumerate(sample_humans(reference, args.count)):
+        texture, traits = skin_texture(vertices, reference.landmarks, layout, texture_seed(index, DATASET_SEED))
+        faces.append(facecore.Face(vertices, reference.faces, reference.uv, texture))
+        extras = [name for name, on in (("beard", traits.beard > 0), ("freckles", traits.freckles > 0)) if on]
+        titles.append(f"#{index}  L*={traits.lightness:.0f} {' '.join(extras)}")
+    path = save_png(render_sheet(faces, titles, columns=4), args.output)
+    print(f"wrote {path} ({args.count} dataset faces with their generated skins)")
     return 0
 
 
@@ -127,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     blend.add_argument("--demo", action="store_true", help="use the embedded demo faces for what is not given")
     blend.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
     blend.add_argument("--mode", choices=MODES, default="ie", help="ie (default), or the linear/transfer baselines")
+    blend.add_argument("--human-hue", type=float, default=0.0, metavar="W",
+                       help="move the hue toward the human's by W² (0 keeps the artistic hue)")
     blend.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
     blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     blend.set_defaults(run=_command_blend)
@@ -139,6 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
     bench.set_defaults(run=_command_bench)
+
+    sheet = commands.add_parser("dataset-sheet", help="render generated dataset skins on their faces")
+    sheet.add_argument("-o", "--output", type=Path, required=True, metavar="SHEET.png")
+    sheet.add_argument("--count", type=int, default=16)
+    sheet.add_argument("--resolution", type=int, default=512, help="texture size of the sheet's skins")
+    sheet.set_defaults(run=_command_dataset_sheet)
 
     window = commands.add_parser("app", help="open the window (the default with no command)")
     window.add_argument("--human", metavar="MESH")

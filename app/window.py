@@ -13,8 +13,10 @@ import time
 import numpy as np
 import pyvista as pv
 import scipy.sparse as sp
+import vtk
 from pyvistaqt import QtInteractor
 from PySide6 import QtCore, QtWidgets
+from vtk.util.numpy_support import numpy_to_vtk
 
 import facecore
 
@@ -60,17 +62,39 @@ class FaceView(QtInteractor):
         self._normals = VertexNormals(np.asarray(face.faces), len(face.vertices))
         self.mesh.point_data["Normals"] = self._normals(face.vertices)
         self.mesh.point_data.active_normals_name = "Normals"
-        actor = self.add_mesh(self.mesh, color=SKIN, specular=0.15, name="face")
+        self.texture_buffer = None
+        if face.texture is not None and face.uv is not None:
+            self.mesh.active_texture_coordinates = np.asarray(face.uv, np.float64)
+            actor = self.add_mesh(self.mesh, texture=self._owned_texture(face.texture), specular=0.1, name="face")
+        else:
+            actor = self.add_mesh(self.mesh, color=SKIN, specular=0.15, name="face")
         actor.prop.interpolation = "gouraud"  # with our own normals, updated in place
         self.add_text(self.title, font_size=10, color="white", name="title")
 
-    def move_vertices(self, vertices: np.ndarray) -> None:
-        """Write new positions (and normals) into the existing VTK arrays, then re-render."""
+    def _owned_texture(self, image: np.ndarray) -> vtk.vtkTexture:
+        """A VTK texture reading a buffer of ours (bottom-up rows, as VTK wants), so an update is a copy."""
+        height, width = image.shape[:2]
+        self.texture_buffer = np.ascontiguousarray(image[::-1, :, :3])
+        self._texture_array = numpy_to_vtk(self.texture_buffer.reshape(-1, 3), deep=0)
+        self._texture_image = vtk.vtkImageData()
+        self._texture_image.SetDimensions(width, height, 1)
+        self._texture_image.GetPointData().SetScalars(self._texture_array)
+        texture = vtk.vtkTexture()
+        texture.SetInputData(self._texture_image)
+        texture.InterpolateOn()
+        return texture
+
+    def update_face(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> None:
+        """Write new positions, normals (and texels) into the existing VTK arrays, then re-render."""
         self.mesh.points[:] = vertices
         self.mesh.point_data["Normals"][:] = self._normals(vertices)
         self.mesh.GetPoints().Modified()
         self.mesh.GetPointData().GetNormals().Modified()
         self.mesh.Modified()
+        if texture is not None and self.texture_buffer is not None:
+            np.copyto(self.texture_buffer, texture[::-1])
+            self._texture_array.Modified()
+            self._texture_image.Modified()
         self.render()
 
 
@@ -155,8 +179,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         try:
             started = time.perf_counter()
             vertices = self.blend.vertices_at(t)
+            texture = self.blend.texture_at(t)
             solved = time.perf_counter()
-            self.result_view.move_vertices(vertices)
+            self.result_view.update_face(vertices, texture)
             rendered = time.perf_counter()
         except Exception as error:  # an exception escaping a Qt slot aborts the process
             QtWidgets.QMessageBox.critical(self, "embody", str(error))

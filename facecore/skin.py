@@ -9,9 +9,8 @@ a base tone across the range of human skin, then additive changes per feature, t
 from __future__ import annotations
 
 import functools
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -23,7 +22,7 @@ from skimage.measure import points_in_poly
 
 from .texture import TexelMap, pad_outside
 
-SKIN_GENERATOR = 2
+SKIN_GENERATOR = 3
 """Version of the generator: part of the model cache key, so a change rebuilds the model."""
 
 OUTER_LIPS = list(range(48, 60))
@@ -75,11 +74,11 @@ class SkinTraits:
             under_eye=rng.uniform(0.0, 12.0),
             beard=rng.uniform(0.3, 1.0) if rng.random() < 0.35 else 0.0,
             freckles=int(rng.integers(40, 220)) if rng.random() < 0.3 else 0,
-            pore_noise=rng.uniform(0.6, 1.4),
+            pore_noise=rng.uniform(0.4, 1.0),
         )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _segment_distance(points, polyline):
     """Distance (M,) from points (M, 3) to a polyline (P, 3)."""
     out = np.empty(points.shape[0])
@@ -148,7 +147,19 @@ def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMa
     chroma_a = np.full(len(points), traits.chroma_a)
     chroma_b = np.full(len(points), traits.chroma_b)
 
-    lightness += 1.2 * _noise(texel_map, rng, 0.05) - 1.5 * _smoothstep(9.0 * unit, 3.0 * unit, marks[30][2] - points[:, 2])
+    # Regional tone: forehead, temples, cheeks, nose bridge and chin each a little lighter or darker.
+    regions = [
+        (marks[27] + np.array([0.0, 3.5 * unit, -1.0 * unit]), 3.5),
+        (marks[0] + np.array([0.5 * unit, 2.0 * unit, 0.0]), 2.5),
+        (marks[16] + np.array([-0.5 * unit, 2.0 * unit, 0.0]), 2.5),
+        (marks[[3, 31]].mean(axis=0), 2.2),
+        (marks[[13, 35]].mean(axis=0), 2.2),
+        (marks[28], 1.5),
+        (marks[8] + np.array([0.0, 0.8 * unit, 0.0]), 2.0),
+    ]
+    for centre, radius in regions:
+        lightness += rng.normal(0.0, 2.5) * _blob(points, centre, radius * unit)
+    lightness += 0.6 * _noise(texel_map, rng, 0.1) - 1.5 * _smoothstep(9.0 * unit, 3.0 * unit, marks[30][2] - points[:, 2])
     for cheek in (marks[[2, 31, 40]].mean(axis=0), marks[[14, 35, 47]].mean(axis=0)):
         chroma_a += traits.cheek_redness * _blob(points, cheek, 1.6 * unit)
     chroma_a += traits.nose_redness * _blob(points, marks[30], 1.0 * unit)
@@ -243,7 +254,9 @@ def _tones_of(job) -> np.ndarray:
 def dataset_tones(faces: np.ndarray, seeds: list, resolution: int, progress=None) -> np.ndarray:
     """S and V of a generated texture for every face, at the working resolution's masked texels.
 
-    Runs on every core (processes): generation is the longest part of a model build.
+    Runs on every core (threads: NumPy and the numba kernel release the GIL, and unlike
+    processes they need no ``__main__`` guard in the caller): generation is the longest part of
+    a model build.
 
     Returns
     -------
@@ -259,7 +272,7 @@ def dataset_tones(faces: np.ndarray, seeds: list, resolution: int, progress=None
             if progress:
                 progress((done + 1) / len(jobs))
         return np.concatenate(parts)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ThreadPoolExecutor(max_workers=workers) as pool:
         parts = []
         for done, part in enumerate(pool.map(_tones_of, jobs)):
             parts.append(part)

@@ -235,6 +235,13 @@ def _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac,
     return out
 
 
+def upsample(image: np.ndarray, size: int = TEXTURE_SIZE) -> np.ndarray:
+    """A (W, W) channel bilinearly upsampled to (size, size), with the taps the synthesis uses."""
+    lo, hi, frac = _bilinear_taps(size, image.shape[0])
+    rows = image[lo] + frac[:, None] * (image[hi] - image[lo])
+    return rows[:, lo] + frac[None, :] * (rows[:, hi] - rows[:, lo])
+
+
 def synthesise_rgb(saturation, value, delta_s, delta_v, coefficients, out):
     """Fixed-hue synthesis at full resolution.
 

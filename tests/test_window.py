@@ -28,14 +28,18 @@ def test_window_has_three_viewports_and_a_slider(window):
 def test_moving_the_slider_changes_only_the_result(window, qtbot, demo):
     human, artistic = demo
     before = np.array(window.result_view.mesh.points)
+    texture_before = window.result_view.texture_buffer.copy()
     human_before = np.array(window.human_view.mesh.points)
     window.slider.setValue(0)
     qtbot.waitUntil(lambda: window._pending is None)
     after = np.array(window.result_view.mesh.points)
     assert np.abs(after - before).max() > 0.05
+    assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.0))
+    assert np.array_equal(window.artistic_view.texture_buffer[::-1], artistic.texture)
     assert np.allclose(after, window.blend.vertices_at(0.0))
     assert np.array_equal(np.array(window.human_view.mesh.points), human_before)
     assert np.allclose(window.artistic_view.mesh.points, artistic.vertices)
+    assert not np.array_equal(window.result_view.texture_buffer, texture_before)
     assert "transferred: logR 99/99, S 99/99, tex 99/99" in window.statusBar().currentMessage()
 
 
