@@ -34,8 +34,11 @@ def test_blend_demo_writes_the_same_face_as_the_api(model, model_file, demo, tmp
     assert result.returncode == 0, result.stderr
     assert "wrote" in result.stdout
     mesh = trimesh.load(tmp_path / "out.obj", process=False)
-    expected = IdentityBlend(model, *demo).at(0.5).vertices
-    assert np.abs(mesh.vertices - expected).max() < 1e-6
+    expected = IdentityBlend(model, *demo).at(0.5)
+    assert np.abs(mesh.vertices - expected.vertices).max() < 1e-6
+    assert (tmp_path / "out.mtl").exists() and (tmp_path / "out.png").exists()
+    again = facecore.load_face(tmp_path / "out.obj")
+    assert np.array_equal(again.texture, expected.texture)
 
 
 def test_blend_files_in_the_reference_topology(model_file, demo, tmp_path):

@@ -119,3 +119,17 @@ def test_build_from_a_bad_folder_names_the_problem(reference, tmp_path):
 
 def test_model_memory_is_within_budget(model):
     assert model.memory_bytes < 150e6
+
+
+def test_build_from_a_folder_of_textured_meshes(reference, tmp_path):
+    from facecore.skin import skin_texture
+    from facecore.texture import TexelMap
+
+    layout = TexelMap.of(reference.uv, reference.faces, 256)
+    weights = np.random.default_rng(78).standard_normal((6, 100))
+    for index, vertices in enumerate(reference.identity_shapes(weights)):
+        texture, _ = skin_texture(vertices, reference.landmarks, layout, (9, index))
+        save_obj(facecore.Face(vertices, reference.faces, reference.uv, texture), tmp_path / f"p{index}.obj")
+    model = facecore.build_model(faces_dir=tmp_path)
+    assert model.texture is not None and model.texture.n_components == 5
+    assert np.isfinite(model.texture.images).all()

@@ -185,3 +185,17 @@ def test_untextured_faces_keep_a_flat_colour(model, demo, tmp_path):
     assert [p.suffix for p in written] == [".obj"]
     human_only = IdentityBlend(model, demo[0], plain[1])
     assert human_only.at(0.0).texture is None
+
+
+def test_vertex_coloured_faces_take_part_in_the_texture_space(model, demo, reference):
+    human, artistic = demo
+    layout = full_map()
+    colours = np.tile(np.array([150, 110, 90], np.uint8), (len(human.vertices), 1))
+    brow = np.linalg.norm(human.vertices - human.vertices[reference.landmarks[19]], axis=1) < 1.0
+    colours[brow] = (40, 30, 25)
+    coloured = facecore.Face(human.vertices, human.faces, vertex_colors=colours, name="coloured")
+    blend = IdentityBlend(model, coloured, artistic)
+    assert blend.spaces == ("logR", "S", "tex")
+    texture = blend.texture_at(0.0)
+    assert texture.shape == (1024, 1024, 3)
+    assert not np.array_equal(texture[layout.mask], demo[1].texture[layout.mask])
