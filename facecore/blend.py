@@ -38,26 +38,25 @@ STAGES = ("selection", "pca", "rotations", "rhs", "solve", "texture")
 TEXTURE_SPACE = "tex"
 
 
-def check_threshold(t: float) -> float:
+def check_unit(value, name: str) -> float:
+    """Validate a number in [0, 1], naming it in the error."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number in [0, 1], got {value!r}") from None
+    if not 0.0 <= number <= 1.0:
+        raise ParameterError(f"{name} must be in [0, 1], got {number:g}")
+    return number
+
+
+def check_threshold(t) -> float:
     """Validate a slider threshold in [0, 1]."""
-    try:
-        value = float(t)
-    except (TypeError, ValueError):
-        raise ParameterError(f"threshold must be a number in [0, 1], got {t!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise ParameterError(f"threshold must be in [0, 1], got {value:g}")
-    return value
+    return check_unit(t, "threshold")
 
 
-def check_amount(w: float, name: str = "human-hue amount") -> float:
-    """Validate an amount in [0, 1]."""
-    try:
-        value = float(w)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number in [0, 1], got {w!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise ParameterError(f"{name} must be in [0, 1], got {value:g}")
-    return value
+def check_amount(w) -> float:
+    """Validate a human-hue amount in [0, 1]."""
+    return check_unit(w, "human-hue amount")
 
 
 def normalised_scores(coefficients: np.ndarray, eigenvalues: np.ndarray) -> np.ndarray:
