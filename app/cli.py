@@ -13,6 +13,8 @@ import sys
 import traceback
 from pathlib import Path
 
+import numpy as np
+
 EXIT_ERROR = 1
 EXIT_INTERNAL = 3
 
@@ -61,6 +63,41 @@ def _command_build_model(args) -> int:
     return 0
 
 
+def _registered(path, model, landmarks=None, face=None):
+    """A face from a file, registered to the reference unless it is in the reference topology already."""
+    import facecore
+
+    face = face if face is not None else facecore.load_face(path)
+    if facecore.reference.is_reference_topology(face.vertices, face.faces):
+        return face, None
+    marks = facecore.read_landmarks(landmarks) if landmarks else None
+    bar = _ProgressBar(f"registering {Path(path).name}")
+    try:
+        registration = facecore.register(face, model, landmarks=marks, path=path, progress=bar)
+    finally:
+        bar.close()
+    return registration.face, registration
+
+
+def _command_register(args) -> int:
+    import facecore
+
+    facecore.meshio.check_output_path(args.output)
+    reference = facecore.load_reference()
+    face, registration = _registered(args.mesh, reference, args.landmarks)
+    facecore.save_obj(face, args.output)
+    if registration is None:
+        print(f"{args.mesh} is in the reference topology already; wrote it unchanged to {args.output}")
+        return 0
+    diagonal = face.diagonal
+    print(
+        f"wrote {args.output}: median distance to the input {100 * registration.median_distance / diagonal:.3f} % "
+        f"of the face diagonal, landmark error median {100 * np.median(registration.landmark_errors) / diagonal:.3f} %, "
+        f"{'converged' if registration.converged else 'not converged'}"
+    )
+    return 0
+
+
 def _command_blend(args) -> int:
     import facecore
     from facecore.blend import check_threshold
@@ -71,12 +108,13 @@ def _command_blend(args) -> int:
     if not args.demo and (args.human is None or args.artistic is None):
         raise facecore.ParameterError("give both --human and --artistic, or --demo for the embedded faces")
     demo_human, demo_artistic = facecore.demo_faces()
-    human = facecore.load_face(args.human) if args.human else demo_human
-    artistic = facecore.load_face(args.artistic) if args.artistic else demo_artistic
-    for face, path in ((human, args.human), (artistic, args.artistic)):
-        if path:
-            facecore.reference.require_reference_topology(face, path)
+    loaded = {path: facecore.load_face(path) for path in (args.human, args.artistic) if path}
+    for path, face in loaded.items():
+        if not facecore.reference.is_reference_topology(face.vertices, face.faces):
+            facecore.registration.sidecar_landmarks(path)
     model = _load_model(args)
+    human = _registered(args.human, model, face=loaded[args.human])[0] if args.human else demo_human
+    artistic = _registered(args.artistic, model, face=loaded[args.artistic])[0] if args.artistic else demo_artistic
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
     written = facecore.save_obj(result, args.output)
@@ -165,6 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
     bench.set_defaults(run=_command_bench)
+
+    reg = commands.add_parser("register", help="register a face mesh of any topology to the reference")
+    reg.add_argument("mesh", metavar="MESH")
+    reg.add_argument("--landmarks", metavar="FILE", help="landmark file (default: MESH's .landmarks.json sidecar)")
+    reg.add_argument("-o", "--output", required=True, metavar="OUT.obj")
+    reg.set_defaults(run=_command_register)
 
     sheet = commands.add_parser("dataset-sheet", help="render generated dataset skins on their faces")
     sheet.add_argument("-o", "--output", type=Path, required=True, metavar="SHEET.png")

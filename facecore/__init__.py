@@ -26,6 +26,7 @@ from .errors import (
 from .meshio import Face, load_face, save_obj
 from .model import FaceModel, build_model, load_model, save_model
 from .reference import Reference, load_reference
+from .registration import LandmarkError, Registration, RegistrationError, read_landmarks, register
 
 __all__ = [
     "MODES",
@@ -35,12 +36,15 @@ __all__ = [
     "FaceModel",
     "IdentityBlend",
     "InputError",
+    "LandmarkError",
     "MeshFileError",
     "ModelError",
     "NonFiniteError",
     "OutputError",
     "ParameterError",
     "Reference",
+    "Registration",
+    "RegistrationError",
     "Selection",
     "TopologyError",
     "build_model",
@@ -48,6 +52,8 @@ __all__ = [
     "load_face",
     "load_model",
     "load_reference",
+    "read_landmarks",
+    "register",
     "save_model",
     "save_obj",
 ]

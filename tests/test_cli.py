@@ -70,7 +70,7 @@ def bad_files(tmp_path):
         ("corrupt.ply", "corrupt.ply"),
         ("nan.obj", "NaN or infinite"),
         ("points.obj", "not a triangle mesh"),
-        ("sphere.obj", "needs registration"),
+        ("sphere.obj", "no landmark file sphere.landmarks.json"),
     ],
 )
 def test_bad_input_files_give_one_line(bad_files, model_file, name, fragment):

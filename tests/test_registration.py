@@ -1,0 +1,151 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+import facecore
+from facecore.dataset import held_out_human
+from facecore.registration import (
+    LandmarkError,
+    RegistrationError,
+    read_landmarks,
+    register,
+    sidecar_path,
+    similarity,
+    write_landmarks,
+)
+from facecore.skin import skin_texture
+from facecore.texture import full_map
+
+from conftest import diagonal
+
+
+@pytest.fixture(scope="module")
+def remeshed(reference):
+    """A held-out human subdivided (4× the triangles), vertex order shuffled, with a known texture.
+
+    Subdivision keeps the original vertices, so the true position of every reference vertex is known.
+    """
+    truth = held_out_human(reference, 4)
+    vertices, faces = trimesh.remesh.subdivide(truth, reference.faces)
+    uv = trimesh.remesh.subdivide(np.c_[reference.uv, np.zeros(len(reference.uv))], reference.faces)[0][:, :2]
+    order = np.random.default_rng(0).permutation(len(vertices))
+    inverse = np.argsort(order)
+    texture, _ = skin_texture(truth, reference.landmarks, full_map(), (3, 3))
+    face = facecore.Face(vertices[order], inverse[faces], uv[order], texture, name="remeshed.obj")
+    landmarks = {i: truth[reference.landmarks[i]] for i in range(68)}
+    return face, truth, landmarks, texture
+
+
+def relative_errors(registration, truth):
+    return np.linalg.norm(registration.face.vertices - truth, axis=1) / diagonal(truth)
+
+
+def test_reference_topology_passes_through_unchanged(demo, reference):
+    human, _ = demo
+    registration = register(human, reference)
+    assert registration.face is human and registration.converged
+    assert np.array_equal(registration.face.vertices, human.vertices)
+
+
+def test_remeshed_human_with_68_landmarks(remeshed, reference):
+    face, truth, landmarks, _ = remeshed
+    registration = register(face, reference, landmarks=landmarks)
+    errors = relative_errors(registration, truth)
+    print(f"68 landmarks, {len(face.vertices)} vertices: median {100 * np.median(errors):.3f} %, "
+          f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal")
+    assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
+    assert registration.face.vertices.shape == (9409, 3)
+
+
+def test_remeshed_human_with_8_landmarks(remeshed, reference):
+    face, truth, landmarks, _ = remeshed
+    chosen = [0, 8, 16, 30, 36, 45, 48, 54]
+    registration = register(face, reference, landmarks={i: landmarks[i] for i in chosen})
+    errors = relative_errors(registration, truth)
+    print(f"8 landmarks: median {100 * np.median(errors):.3f} % of the diagonal")
+    assert np.median(errors) <= 0.01
+
+
+def test_texture_transfers_through_the_remesh(remeshed, reference):
+    face, _, landmarks, texture = remeshed
+    registration = register(face, reference, landmarks=landmarks)
+    mask = full_map().mask
+    error = np.abs(registration.face.texture.astype(int) - texture.astype(int))[mask].mean()
+    print(f"texture transfer mean abs error {error:.2f}/255")
+    assert error <= 4
+
+
+def test_similarity_recovers_a_known_transform():
+    rng = np.random.default_rng(4)
+    source = rng.standard_normal((20, 3))
+    rotation = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+    scale, found, shift = similarity(source, 2.5 * source @ rotation.T + [1, 2, 3])
+    assert np.isclose(scale, 2.5) and np.allclose(found, rotation) and np.allclose(shift, [1, 2, 3])
+
+
+def test_sidecar_is_found_beside_the_mesh(remeshed, reference, tmp_path):
+    face, truth, landmarks, _ = remeshed
+    mesh_path = tmp_path / "scan.obj"
+    write_landmarks({i: landmarks[i] for i in range(0, 68, 3)}, sidecar_path(mesh_path))
+    assert sidecar_path(mesh_path).name == "scan.landmarks.json"
+    registration = register(face, reference, path=mesh_path)
+    assert np.median(relative_errors(registration, truth)) <= 0.01
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{not json", "not valid JSON"),
+        ('{"points": {}}', '"ibug68"'),
+        ('{"ibug68": {"70": [0, 0, 0]}}', "index 0-67"),
+        ('{"ibug68": {"3": [0, "x", 0]}}', "not an index"),
+        ('{"ibug68": {"3": [0, NaN, 0]}}', "non-finite"),
+    ],
+)
+def test_malformed_sidecars_are_refused(tmp_path, content, message):
+    (tmp_path / "bad.landmarks.json").write_text(content)
+    with pytest.raises(LandmarkError, match=message):
+        read_landmarks(tmp_path / "bad.landmarks.json")
+
+
+def test_bad_landmark_layouts_are_refused(remeshed, reference):
+    face, truth, landmarks, _ = remeshed
+    with pytest.raises(LandmarkError, match="at least 8"):
+        register(face, reference, landmarks={i: landmarks[i] for i in range(5)})
+    line = {i: truth[reference.landmarks[27]] + [0, -0.3 * i, 0] for i in range(8)}
+    with pytest.raises(LandmarkError, match="collinear"):
+        register(face, reference, landmarks=line)
+    off = dict(landmarks)
+    off[30] = landmarks[30] + [0, 0, 20.0]
+    with pytest.raises(LandmarkError, match="30.*off the surface"):
+        register(face, reference, landmarks=off)
+    with pytest.raises(LandmarkError, match="no landmark"):
+        register(face, reference, path="/nowhere/scan.obj")
+
+
+def test_tiny_and_degenerate_meshes_are_refused(reference):
+    tiny = trimesh.creation.box()
+    with pytest.raises(RegistrationError, match="too small"):
+        register(facecore.Face(tiny.vertices, tiny.faces, name="box.obj"), reference, landmarks={})
+    flat = np.zeros((100, 3))
+    faces = np.stack([np.arange(98), np.arange(1, 99), np.arange(2, 100)], axis=1)
+    with pytest.raises(RegistrationError, match="degenerate"):
+        register(facecore.Face(flat, faces, name="flat.obj"), reference, landmarks={})
+
+
+def test_register_command_writes_the_reference_topology(remeshed, tmp_path):
+    face, _, landmarks, _ = remeshed
+    facecore.save_obj(face, tmp_path / "scan.obj")
+    write_landmarks(landmarks, tmp_path / "scan.landmarks.json")
+    result = subprocess.run([sys.executable, "-m", "app.cli", "register", str(tmp_path / "scan.obj"),
+                             "-o", str(tmp_path / "registered.obj")], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "converged" in result.stdout
+    registered = facecore.load_face(tmp_path / "registered.obj")
+    facecore.reference.require_reference_topology(registered)
+    assert registered.texture is not None
+    json.loads((tmp_path / "scan.landmarks.json").read_text())
