@@ -114,7 +114,10 @@ def _command_blend(args) -> int:
             facecore.registration.sidecar_landmarks(path)
     model = _load_model(args)
     human = _registered(args.human, model, face=loaded[args.human])[0] if args.human else demo_human
-    artistic = _registered(args.artistic, model, face=loaded[args.artistic])[0] if args.artistic else demo_artistic
+    artistic = demo_artistic
+    if args.artistic:
+        face, registration = _registered(args.artistic, model, face=loaded[args.artistic])
+        artistic = registration if registration is not None and not args.reference_topology else face
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
     written = facecore.save_obj(result, args.output)
@@ -192,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     blend.add_argument("--human-hue", type=float, default=0.0, metavar="W",
                        help="move the hue toward the human's by W² (0 keeps the artistic hue)")
     blend.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    blend.add_argument("--reference-topology", action="store_true",
+                       help="write the result in the reference topology, not on the artist's own mesh")
     blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     blend.set_defaults(run=_command_blend)
 

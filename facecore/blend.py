@@ -27,7 +27,9 @@ from .errors import ParameterError
 from .gradients import GeometryFeatures
 from .meshio import Face
 from .model import GEOMETRY_SPACES, FaceModel
+from .ownmesh import OwnMeshTransfer
 from .reference import require_reference_topology
+from .registration import Registration
 from .rotations import compose_gradients
 from .spaces import add_components
 from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
@@ -80,8 +82,10 @@ class IdentityBlend:
     Parameters
     ----------
     model : FaceModel
-    human, artistic : Face
-        Both in the reference topology, each with an image texture, vertex colours or neither.
+    human, artistic : Face or Registration
+        Faces in the reference topology (each with an image texture, vertex colours or neither),
+        or registrations of meshes of any topology. For a registered artistic mesh the result
+        can be had on the artist's own mesh (``at(t, own_mesh=True)``, the default then).
     mode : {"ie", "linear", "transfer"}
         Identity engineering (the method), or the paper's baselines: linear interpolation of the
         full feature vectors with α = 1 − t, and deformation transfer F̃ = F_h^(1−t) · F_c (the
@@ -99,9 +103,16 @@ class IdentityBlend:
         Seconds spent in each stage (``STAGES``) by the last update.
     """
 
-    def __init__(self, model: FaceModel, human: Face, artistic: Face, *, mode: str = "ie", human_hue: float = 0.0):
+    def __init__(self, model: FaceModel, human, artistic, *, mode: str = "ie", human_hue: float = 0.0):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        self.own_mesh = None
+        if isinstance(artistic, Registration):
+            if artistic.source is not artistic.face:
+                self.own_mesh = OwnMeshTransfer.prepare(artistic.source, artistic.face)
+            artistic = artistic.face
+        if isinstance(human, Registration):
+            human = human.face
         require_reference_topology(human)
         require_reference_topology(artistic)
         self.model, self.human, self.artistic, self.mode = model, human, artistic, mode
@@ -316,8 +327,34 @@ class IdentityBlend:
         self.timings["texture"] = time.perf_counter() - started
         return self.texture_image
 
-    def at(self, t: float) -> Face:
-        """The result face at threshold t ∈ [0, 1]: t = 1 is the artistic face, t = 0 the most identity."""
+    def own_vertices_at(self, t: float) -> np.ndarray:
+        """The artist's own mesh's vertices (n_artist, 3) at t (needs a registered artistic mesh)."""
+        if self.own_mesh is None:
+            raise ParameterError("the artistic face has no mesh of its own (it is in the reference topology)")
+        vertices = self.vertices_at(t)
+        started = time.perf_counter()
+        moved = self.own_mesh.vertices(vertices - self.artistic.vertices)
+        self.timings["own_mesh"] = time.perf_counter() - started
+        return moved
+
+    def at(self, t: float, own_mesh: bool | None = None) -> Face:
+        """The result face at threshold t ∈ [0, 1]: t = 1 is the artistic face, t = 0 the most identity.
+
+        Parameters
+        ----------
+        t : float
+        own_mesh : bool, optional
+            Return the result on the artist's own mesh (its topology, UVs, texture and parts);
+            the default when the artistic face was given as a registration of its own mesh.
+        """
+        if own_mesh is None:
+            own_mesh = self.own_mesh is not None
+        if own_mesh:
+            if self.own_mesh is None:
+                raise ParameterError("the artistic face has no mesh of its own (it is in the reference topology)")
+            source = self.own_mesh.mesh
+            return Face(self.own_vertices_at(t), source.faces, source.uv, source.texture, source.vertex_colors,
+                        name=f"{self.human.name} into {source.name} at t={t:g}")
         vertices = self.vertices_at(t)
         texture = self.texture_at(t)
         name = f"{self.human.name} into {self.artistic.name} at t={t:g}"

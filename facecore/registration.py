@@ -282,8 +282,20 @@ class NonRigidFit:
 
 def _barycentric(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     closest, distance, triangles = trimesh.proximity.closest_point(mesh, points)
-    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[triangles], closest)
-    return closest, distance, triangles.astype(np.int64), np.clip(bary, 0.0, 1.0)
+    return closest, distance, triangles.astype(np.int64), safe_barycentric(mesh.triangles[triangles], closest)
+
+
+def safe_barycentric(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (n, 3) of points in triangles (n, 3, 3), clipped to the triangle;
+    a degenerate triangle gives its corner nearest to the point."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bary = trimesh.triangles.points_to_barycentric(triangles, points)
+    bad = ~np.isfinite(bary).all(axis=1)
+    if bad.any():
+        nearest = np.argmin(np.linalg.norm(triangles[bad] - points[bad, None, :], axis=2), axis=1)
+        bary[bad] = np.eye(3)[nearest]
+    bary = np.clip(bary, 0.0, 1.0)
+    return bary / bary.sum(axis=1, keepdims=True)
 
 
 def register(
@@ -344,7 +356,7 @@ def register(
     closest, distance, triangles, barycentric = _barycentric(mesh, fitted)
     size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
     near = distance < 0.02 * size
-    fitted[near] = closest[near]
+    fitted = _snap_without_folds(fitted, closest, near, reference.faces)
     triangles = np.where(near, triangles, -1)
     if progress:
         progress(0.95, "transferring the colour")
@@ -352,6 +364,23 @@ def register(
     registered = Face(fitted, reference.faces, reference.uv, texture, name=face.name)
     errors = np.linalg.norm(fitted[vertices] - points, axis=1)
     return Registration(registered, face, triangles, barycentric, np.where(near, 0.0, distance), errors, converged)
+
+
+def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Move vertices onto their closest surface points, except where that would fold a triangle
+    over (closest points are not one-to-one in narrow concave places such as nostrils)."""
+    def normals(vertices):
+        return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+
+    before = normals(fitted)
+    snapped = near.copy()
+    for _ in range(5):
+        candidate = np.where(snapped[:, None], closest, fitted)
+        folded = np.einsum("ij,ij->i", normals(candidate), before) <= 0
+        if not folded.any():
+            return candidate
+        snapped[faces[folded].ravel()] = False
+    return np.where(snapped[:, None], closest, fitted)
 
 
 def _barycentric_triangles(triangles: np.ndarray, mesh: trimesh.Trimesh, fitted: np.ndarray) -> np.ndarray:
