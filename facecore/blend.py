@@ -109,7 +109,8 @@ class IdentityBlend:
         self.own_mesh = None
         if isinstance(artistic, Registration):
             if artistic.source is not artistic.face:
-                self.own_mesh = OwnMeshTransfer.prepare(artistic.source, artistic.face)
+                work = model.texture.resolution if model.texture is not None else None
+                self.own_mesh = OwnMeshTransfer.prepare(artistic.source, artistic.face, work)
             artistic = artistic.face
         if isinstance(human, Registration):
             human = human.face
@@ -154,6 +155,14 @@ class IdentityBlend:
         if amount > 0:
             hue = blend_hue(hue, self.human_texture.hue, amount)
         self._hue_coefficients = hue_coefficients(hue)
+        own = self.own_mesh.texture if self.own_mesh is not None else None
+        if own is not None:
+            own_hue = own.hue
+            if amount > 0:
+                human_at_own = self.human_texture.hue.reshape(-1)[self._own_reference_texels()]
+                own_hue = own.hue.copy()
+                own_hue[own.texels] = blend_hue(own.hue[own.texels], human_at_own, amount)
+            self._own_coefficients = hue_coefficients(own_hue)
 
     def _prepare_identity_engineering(self) -> None:
         repaired = self.model.identity_features(self.human.vertices)
@@ -327,6 +336,32 @@ class IdentityBlend:
         self.timings["texture"] = time.perf_counter() - started
         return self.texture_image
 
+    def _own_reference_texels(self) -> np.ndarray:
+        """For each reached own texel, the full-resolution reference texel it reads (for the hue)."""
+        from .texture import TEXTURE_SIZE
+
+        own = self.own_mesh.texture
+        work = self.model.texture.resolution
+        index = own.indices[:, 0]
+        rows, cols = np.divmod(index, work)
+        scale = TEXTURE_SIZE // work
+        return rows * scale * TEXTURE_SIZE + cols * scale
+
+    def own_texture_at(self, t: float) -> np.ndarray | None:
+        """The artist's own texture at t (its own size and layout), or as it is without a texture space."""
+        source = self.own_mesh.mesh
+        change = self.texture_change_at(t)
+        if change is None or self.own_mesh.texture is None:
+            return source.texture
+        work_map = self.model.texture.work_map
+        flat = self._delta.reshape(2, -1)
+        flat[:, work_map.texels] = change
+        started = time.perf_counter()
+        out = np.array(source.texture[..., :3], np.uint8, copy=True)
+        self.own_mesh.texture_image(self._delta[0], self._delta[1], self._own_coefficients, out)
+        self.timings["texture"] = time.perf_counter() - started
+        return out
+
     def own_vertices_at(self, t: float) -> np.ndarray:
         """The artist's own mesh's vertices (n_artist, 3) at t (needs a registered artistic mesh)."""
         if self.own_mesh is None:
@@ -353,7 +388,7 @@ class IdentityBlend:
             if self.own_mesh is None:
                 raise ParameterError("the artistic face has no mesh of its own (it is in the reference topology)")
             source = self.own_mesh.mesh
-            return Face(self.own_vertices_at(t), source.faces, source.uv, source.texture, source.vertex_colors,
+            return Face(self.own_vertices_at(t), source.faces, source.uv, self.own_texture_at(t), source.vertex_colors,
                         name=f"{self.human.name} into {source.name} at t={t:g}")
         vertices = self.vertices_at(t)
         texture = self.texture_at(t)

@@ -25,6 +25,7 @@ import trimesh
 
 from .meshio import Face
 from .registration import safe_barycentric
+from .texture import synthesise_at_taps
 
 FADE_START = 0.01
 FADE_END = 0.12
@@ -32,6 +33,34 @@ FADE_END = 0.12
 SMOOTHING_STEPS = 8
 RIGID_PART_SHARE = 0.05
 """Connected parts with fewer than this share of the vertices, mostly off the face, move rigidly."""
+
+
+def _own_texture(mesh: Face, reference_uv: np.ndarray, weights: np.ndarray, work_size: int) -> OwnTexture:
+    from .texture import TexelMap, bilinear_taps_at, to_hsv
+
+    image = np.asarray(mesh.texture)[..., :3]
+    height, width = image.shape[:2]
+    layout = TexelMap.of(mesh.uv, np.asarray(mesh.faces), max(height, width))
+    if (height, width) != (layout.size, layout.size):
+        rows, cols = np.divmod(layout.texels, layout.size)
+        keep = (rows < height) & (cols < width)
+        texels = rows[keep] * width + cols[keep]
+        corners, bary = layout.faces[layout.triangles[keep]], layout.bary[keep]
+    else:
+        texels, corners, bary = layout.texels, layout.faces[layout.triangles], layout.bary
+    fade = np.einsum("mk,mk->m", bary, weights[corners])
+    reach = fade > 1e-4
+    uv = np.einsum("mk,mkc->mc", bary[reach], reference_uv[corners[reach]])
+    indices, taps = bilinear_taps_at(uv, work_size)
+    hsv = to_hsv(image).reshape(-1, 3)
+    return OwnTexture(
+        hue=hsv[:, 0].copy(),
+        saturation=hsv[:, 1].copy(),
+        value=hsv[:, 2].copy(),
+        texels=texels[reach].astype(np.int64),
+        indices=indices,
+        weights=(taps * fade[reach, None]).astype(np.float32),
+    )
 
 
 def _components(faces: np.ndarray, count: int) -> np.ndarray:
@@ -54,6 +83,27 @@ def _smoothing(faces: np.ndarray, count: int, free: np.ndarray) -> sp.csr_matrix
 
 
 @dataclass(frozen=True, eq=False)
+class OwnTexture:
+    """Where each texel of the artist's own texture reads the identity change.
+
+    Attributes
+    ----------
+    hsv : FaceTexture-like split of the artist texture (hue, saturation, value at its own size)
+    texels : (M,) int64
+        Flat indices of the texels within reach of the face region.
+    indices : (M, 4) int64, weights : (M, 4) float32
+        Bilinear taps into the working-resolution change images, times the fade.
+    """
+
+    hue: np.ndarray
+    saturation: np.ndarray
+    value: np.ndarray
+    texels: np.ndarray
+    indices: np.ndarray
+    weights: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class OwnMeshTransfer:
     """Carries reference-topology displacements onto one artist mesh.
 
@@ -70,9 +120,11 @@ class OwnMeshTransfer:
     mesh: Face
     matrix: sp.csr_matrix
     weights: np.ndarray
+    reference_uv: np.ndarray
+    texture: OwnTexture | None = None
 
     @classmethod
-    def prepare(cls, mesh: Face, registered: Face) -> "OwnMeshTransfer":
+    def prepare(cls, mesh: Face, registered: Face, work_size: int | None = None) -> "OwnMeshTransfer":
         """Build the transfer for an artist mesh and its registration to the reference.
 
         Parameters
@@ -81,6 +133,9 @@ class OwnMeshTransfer:
             The artist's own mesh.
         registered : Face
             The same face in the reference topology (``Registration.face``).
+        work_size : int, optional
+            The texture space's working resolution: with it, and an image texture on the artist
+            mesh, the texture change is carried into the artist's own UV layout too.
         """
         surface = trimesh.Trimesh(registered.vertices, registered.faces, process=False)
         closest, distance, triangles = trimesh.proximity.closest_point(surface, mesh.vertices)
@@ -121,7 +176,19 @@ class OwnMeshTransfer:
                 matrix[members] = sp.vstack([mean_row] * len(members))
             matrix = matrix.tocsr()
         matrix.eliminate_zeros()
-        return cls(mesh=mesh, matrix=matrix.tocsr(), weights=weights)
+        reference_uv = np.einsum("nk,nkc->nc", bary, registered.uv[corners])
+        texture = None
+        if work_size is not None and mesh.texture is not None and mesh.uv is not None:
+            texture = _own_texture(mesh, reference_uv, weights, work_size)
+        return cls(mesh=mesh, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv, texture=texture)
+
+    def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray, out: np.ndarray):
+        """The artist texture with the identity change (working-resolution images) added, in ``out``."""
+        own = self.texture
+        flat = out.reshape(-1, 3)
+        synthesise_at_taps(own.saturation, own.value, coefficients, own.texels, own.indices, own.weights,
+                           delta_s.ravel(), delta_v.ravel(), flat)
+        return out
 
     def vertices(self, displacement: np.ndarray) -> np.ndarray:
         """The artist mesh's vertices (n_artist, 3) for a reference displacement (9409, 3)."""

@@ -425,3 +425,61 @@ def fit_texture_space(tones: np.ndarray, work_map: TexelMap, n_components: int, 
         images=images.astype(np.float32),
     )
     return space, gradient_space, domain
+
+
+def bilinear_taps_at(uv: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The 4 texels (flat indices) and weights that bilinearly sample a size² image at each UV.
+
+    Parameters
+    ----------
+    uv : (M, 2) float64
+    size : int
+
+    Returns
+    -------
+    indices : (M, 4) int64
+    weights : (M, 4) float32
+    """
+    x = np.clip(uv[:, 0] * size - 0.5, 0, size - 1)
+    y = np.clip((1.0 - uv[:, 1]) * size - 0.5, 0, size - 1)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    x1, y1 = np.minimum(x0 + 1, size - 1), np.minimum(y0 + 1, size - 1)
+    fx, fy = x - x0, y - y0
+    indices = np.stack([y0 * size + x0, y0 * size + x1, y1 * size + x0, y1 * size + x1], axis=1)
+    weights = np.stack([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx], axis=1)
+    return indices, weights.astype(np.float32)
+
+
+@numba.njit(cache=True, fastmath=True, parallel=True)
+def synthesise_at_taps(saturation, value, coefficients, texels, indices, weights, delta_s, delta_v, out):
+    """Fixed-hue synthesis in another UV layout: each listed texel adds the identity change
+    sampled through its taps (weights already include any fade) to its own S and V.
+
+    Parameters
+    ----------
+    saturation, value : (N,) float32
+        The artist texture's S and V, flattened.
+    coefficients : (N, 3) float32
+        k_c(H) of the artist texture.
+    texels : (M,) int64
+        Flat indices of the texels the face region reaches.
+    indices : (M, 4) int64, weights : (M, 4) float32
+        Taps into the working-resolution change images.
+    delta_s, delta_v : (W²,) float32
+    out : (N, 3) uint8
+        Holds the artist texture; the listed texels are overwritten.
+    """
+    one, zero, byte, half = np.float32(1.0), np.float32(0.0), np.float32(255.0), np.float32(0.5)
+    for m in numba.prange(texels.shape[0]):
+        texel = texels[m]
+        ds = zero
+        dv = zero
+        for k in range(4):
+            ds += weights[m, k] * delta_s[indices[m, k]]
+            dv += weights[m, k] * delta_v[indices[m, k]]
+        s = min(max(saturation[texel] + ds, zero), one)
+        v = min(max(value[texel] + dv, zero), one)
+        scale = byte * v
+        for c in range(3):
+            out[texel, c] = np.int32(scale * (one - s * coefficients[texel, c]) + half)
+    return out

@@ -62,3 +62,44 @@ def test_own_mesh_needs_an_own_mesh(model, demo):
 
 def test_reference_topology_result_is_still_available(blend):
     assert blend.at(0.5, own_mesh=False).vertices.shape == (9409, 3)
+
+
+@pytest.fixture(scope="module")
+def textured_own(reference, demo):
+    """The demo cartoon re-meshed with a UV layout of its own (the reference chart turned a quarter)
+    and its texture turned to match, registered."""
+    from facecore.registration import register
+    import facecore
+
+    _, cartoon = demo
+    vertices, faces = trimesh.remesh.subdivide(cartoon.vertices, cartoon.faces)
+    uv = trimesh.remesh.subdivide(np.c_[cartoon.uv, np.zeros(len(cartoon.uv))], cartoon.faces)[0][:, :2]
+    turned_uv = np.stack([uv[:, 1], 1.0 - uv[:, 0]], axis=1)
+    turned_texture = np.ascontiguousarray(np.rot90(cartoon.texture, k=1))
+    face = facecore.Face(vertices, faces, turned_uv, turned_texture, name="cartoon-own-uv.obj")
+    marks = cartoon.vertices[reference.landmarks]
+    return face, register(face, reference, landmarks={i: marks[i] for i in range(68)})
+
+
+def test_texture_change_reaches_the_artists_own_layout(model, demo, textured_own):
+    from facecore.texture import to_hsv
+
+    face, registration = textured_own
+    blend = IdentityBlend(model, demo[0], registration)
+    assert blend.own_mesh.texture is not None
+    same = blend.at(1.0).texture
+    assert np.abs(same.astype(int) - face.texture.astype(int)).max() <= 1
+    changed = blend.at(0.0).texture
+    difference = np.abs(changed.astype(int) - face.texture.astype(int)).sum(axis=2)
+    reference_result = blend.at(0.0, own_mesh=False).texture
+    reference_start = blend.at(1.0, own_mesh=False).texture
+    reference_difference = np.abs(reference_result.astype(int) - reference_start.astype(int)).sum(axis=2)
+    # The same share of the texture changes in the artist's layout as in the reference layout.
+    assert 0.5 < (difference > 1).mean() / (reference_difference > 1).mean() < 2.0
+    before, after = to_hsv(face.texture), to_hsv(changed)
+    visible = (difference > 3) & (before[..., 1] > 0.15) & (after[..., 1] > 0.15) & (after[..., 2] > 0.15)
+    hue_shift = np.abs(((after[..., 0] - before[..., 0]) + 0.5) % 1.0 - 0.5)[visible]
+    assert np.percentile(hue_shift, 99) < 0.02
+    own_change = (after[..., 2] - before[..., 2])[visible].mean()
+    reference_change = (to_hsv(reference_result)[..., 2] - to_hsv(reference_start)[..., 2]).mean()
+    assert np.sign(own_change) == np.sign(reference_change)
