@@ -12,13 +12,14 @@ once per artistic face:
 - a separate small part (an eyeball, a tooth) moves rigidly: every vertex of it takes the part's
   mean displacement.
 
-An update is then ``P @ d``: about 1 ms for a 50k-vertex mesh.
+An update is then ``S⁸ (P d)``, one sparse product per step: a few ms for a 50k-vertex mesh.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import trimesh
@@ -61,6 +62,24 @@ def _own_texture(mesh: Face, reference_uv: np.ndarray, weights: np.ndarray, work
         indices=indices,
         weights=(taps * fade[reach, None]).astype(np.float32),
     )
+
+
+@numba.njit(cache=True)
+def _smooth(indptr, indices, data, values, scratch, steps):
+    """``values = step^steps @ values`` in place, for a CSR step matrix and (n, 3) values."""
+    for _ in range(steps):
+        for row in range(values.shape[0]):
+            x = y = z = 0.0
+            for k in range(indptr[row], indptr[row + 1]):
+                w = data[k]
+                j = indices[k]
+                x += w * values[j, 0]
+                y += w * values[j, 1]
+                z += w * values[j, 2]
+            scratch[row, 0] = x
+            scratch[row, 1] = y
+            scratch[row, 2] = z
+        values[:] = scratch
 
 
 def _components(faces: np.ndarray, count: int) -> np.ndarray:
@@ -112,7 +131,11 @@ class OwnMeshTransfer:
     mesh : Face
         The artist's own mesh.
     matrix : (n_artist, 9409) sparse
-        Displacements of the artist's vertices from the reference's.
+        Displacements of the artist's vertices from the reference's, before smoothing.
+    smoothing : (n_artist, n_artist) sparse
+        One smoothing step over the artist's edges (rigid parts held).
+    part_rows : (parts, 9409) sparse, part_of : (n_artist,) int64
+        The mean displacement row of each rigid part, and each vertex's part (−1 for none).
     weights : (n_artist,) float64
         How much of the face displacement each vertex takes (1 on the face, fading to 0).
     """
@@ -121,6 +144,9 @@ class OwnMeshTransfer:
     matrix: sp.csr_matrix
     weights: np.ndarray
     reference_uv: np.ndarray
+    smoothing: sp.csr_matrix
+    part_rows: sp.csr_matrix
+    part_of: np.ndarray
     texture: OwnTexture | None = None
 
     @classmethod
@@ -161,26 +187,19 @@ class OwnMeshTransfer:
         # displacement would fold the artist's finer triangles over.
         free = ~rigid
         smoothing = _smoothing(np.asarray(mesh.faces), count, free)
-        for _ in range(SMOOTHING_STEPS):
-            matrix = smoothing @ matrix
-        if rigid.any():
-            matrix = matrix.tolil()
-            for label in np.unique(labels[rigid]):
-                members = np.flatnonzero(labels == label)
-                unsmoothed = sp.csr_matrix(
-                    ((bary[members] * weights[members, None]).ravel(), (np.repeat(np.arange(len(members)), 3),
-                                                                         corners[members].ravel())),
-                    shape=(len(members), len(registered.vertices)),
-                )
-                mean_row = sp.csr_matrix(unsmoothed.mean(axis=0))
-                matrix[members] = sp.vstack([mean_row] * len(members))
-            matrix = matrix.tocsr()
+        parts = np.unique(labels[rigid])
+        part_rows = sp.vstack([sp.csr_matrix(matrix[labels == label].mean(axis=0)) for label in parts]).tocsr() \
+            if len(parts) else sp.csr_matrix((0, len(registered.vertices)))
+        part_of = np.full(count, -1, np.int64)
+        part_of[rigid] = np.searchsorted(parts, labels[rigid])
+        matrix = sp.diags((~rigid).astype(float)) @ matrix
         matrix.eliminate_zeros()
         reference_uv = np.einsum("nk,nkc->nc", bary, registered.uv[corners])
         texture = None
         if work_size is not None and mesh.texture is not None and mesh.uv is not None:
             texture = _own_texture(mesh, reference_uv, weights, work_size)
-        return cls(mesh=mesh, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv, texture=texture)
+        return cls(mesh=mesh, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv,
+                   smoothing=smoothing, part_rows=part_rows, part_of=part_of, texture=texture)
 
     def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray, out: np.ndarray):
         """The artist texture with the identity change (working-resolution images) added, in ``out``."""
@@ -192,4 +211,11 @@ class OwnMeshTransfer:
 
     def vertices(self, displacement: np.ndarray) -> np.ndarray:
         """The artist mesh's vertices (n_artist, 3) for a reference displacement (9409, 3)."""
-        return self.mesh.vertices + self.matrix @ displacement
+        # Applied step by step: the product of the steps would fill the matrix in (8-ring rows).
+        moved = np.ascontiguousarray(self.matrix @ displacement)
+        rigid = self.part_of >= 0
+        if rigid.any():
+            moved[rigid] = (self.part_rows @ displacement)[self.part_of[rigid]]
+        step = self.smoothing
+        _smooth(step.indptr, step.indices, step.data, moved, np.empty_like(moved), SMOOTHING_STEPS)
+        return self.mesh.vertices + moved
