@@ -387,7 +387,7 @@ class TextureSpace:
         return np.stack([self.work_map.to_image(channel.astype(np.float32), 0.0) for channel in tone])
 
 
-def fit_texture_space(tones: np.ndarray, work_map: TexelMap, n_components: int, progress=None):
+def fit_texture_space(tones: np.ndarray, work_map: TexelMap, n_components: int):
     """PCA of the dataset's S and V gradients, and each component integrated once.
 
     Parameters
