@@ -163,6 +163,19 @@ def _command_dataset_sheet(args) -> int:
     return 0
 
 
+def _command_screenshot(args) -> int:
+    import os
+
+    from facecore.errors import EmbodyError
+
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise EmbodyError("embody screenshot needs a display (run it under xvfb-run on a machine without one)")
+    from app.window import screenshot
+
+    print(f"wrote {screenshot(args.output, args.human, args.artistic, args.threshold, args.model)}")
+    return 0
+
+
 def _command_app(args) -> int:
     from app.window import run
 
@@ -220,6 +233,14 @@ def build_parser() -> argparse.ArgumentParser:
     sheet.add_argument("--count", type=int, default=16)
     sheet.add_argument("--resolution", type=int, default=512, help="texture size of the sheet's skins")
     sheet.set_defaults(run=_command_dataset_sheet)
+
+    shot = commands.add_parser("screenshot", help="render the window to a PNG")
+    shot.add_argument("-o", "--output", required=True, metavar="WINDOW.png")
+    shot.add_argument("--human", metavar="MESH")
+    shot.add_argument("--artistic", metavar="MESH")
+    shot.add_argument("-t", "--threshold", type=float, default=0.4)
+    shot.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    shot.set_defaults(run=_command_screenshot)
 
     window = commands.add_parser("app", help="open the window (the default with no command)")
     window.add_argument("--human", metavar="MESH")

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pyvista as pv
 import scipy.sparse as sp
 import vtk
 from pyvistaqt import QtInteractor
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 from vtk.util.numpy_support import numpy_to_vtk
 
 import facecore
@@ -221,12 +222,40 @@ def _model_with_progress(app: QtWidgets.QApplication) -> facecore.FaceModel:
         dialog.close()
 
 
+def _faces(human: str | None, artistic: str | None):
+    demo_human, demo_artistic = facecore.demo_faces()
+    return (facecore.load_face(human) if human else demo_human, facecore.load_face(artistic) if artistic else demo_artistic)
+
+
+def screenshot(path, human: str | None = None, artistic: str | None = None, threshold: float = 0.5,
+               model_path: str | None = None) -> Path:
+    """Open the window on an X display, render it and save it as a PNG (atomically)."""
+    from app.render import save_png
+
+    facecore.blend.check_threshold(threshold)
+    facecore.meshio.check_output_path(Path(path).with_suffix(".obj"))
+    human_face, artistic_face = _faces(human, artistic)
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
+    window = EmbodyWindow(model, human_face, artistic_face, threshold)
+    try:
+        window.show()
+        for _ in range(10):
+            app.processEvents()
+        for view in window.views:
+            view.render()
+        image = window.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+        pixels = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
+        rgb = pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
+    finally:
+        window.close()
+    return save_png(rgb, path)
+
+
 def run(human: str | None = None, artistic: str | None = None, threshold: float = 0.5) -> int:
     """Open the window (on the demo faces for what is not given) and run until it closes."""
     facecore.blend.check_threshold(threshold)
-    demo_human, demo_artistic = facecore.demo_faces()
-    human_face = facecore.load_face(human) if human else demo_human
-    artistic_face = facecore.load_face(artistic) if artistic else demo_artistic
+    human_face, artistic_face = _faces(human, artistic)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     window = EmbodyWindow(_model_with_progress(app), human_face, artistic_face, threshold)
     window.show()

@@ -49,3 +49,19 @@ def test_window_renders_the_faces(window, qtbot):
     pixels = np.array([[image.pixelColor(x, y).red() for x in range(0, image.width(), 8)]
                        for y in range(0, image.height(), 8)])
     assert pixels.std() > 10
+
+
+def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tmp_path):
+    import subprocess
+    import sys
+
+    from PIL import Image
+
+    target = tmp_path / "window.png"
+    result = subprocess.run([sys.executable, "-m", "app.cli", "screenshot", "-o", str(target), "-t", "0.3",
+                             "--model", str(model_file)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    image = np.asarray(Image.open(target).convert("RGB"))
+    assert image.shape[0] > 300 and image.shape[1] > 900
+    skin_green = (image[..., 1] > image[..., 0] + 20) & (image[..., 1] > 120)
+    assert skin_green.mean() > 0.05  # the cartoon's green skin is rendered, not an empty window
