@@ -31,10 +31,11 @@ def _falloff(vertices: np.ndarray, centre: np.ndarray, radius: float) -> np.ndar
     return np.clip(1 - distance**2, 0, None) ** 2
 
 
-def sculpt_cartoon(reference: Reference) -> np.ndarray:
-    """A big-eyed, tiny-nosed, long-chinned cartoon sculpted from the neutral face, (9409, 3) float64."""
-    rest = reference.vertices
-    landmarks = rest[reference.landmarks]
+def sculpt_cartoon(reference: Reference, vertices: np.ndarray | None = None) -> np.ndarray:
+    """A big-eyed, tiny-nosed, long-chinned cartoon sculpted from the neutral face (or from the
+    given vertices, such as the whole head, with the same deformation), (n, 3) float64."""
+    rest = reference.vertices if vertices is None else vertices
+    landmarks = reference.vertices[reference.landmarks]
     out = rest.copy()
     for eye in EYE_LANDMARKS:
         centre = landmarks[list(eye)].mean(axis=0)
@@ -49,6 +50,49 @@ def sculpt_cartoon(reference: Reference) -> np.ndarray:
     brow = landmarks[27] + np.array([0, 6.0, -4.0])
     weight = _falloff(rest, brow, 11.0)
     out += 0.12 * weight[:, None] * (rest - brow) * np.array([1.0, 1.0, 0.4])
+    return out
+
+
+def sculpt_goblin(reference: Reference, vertices: np.ndarray) -> np.ndarray:
+    """A long-nosed, pointy-chinned, big-eared goblin sculpted from (head) vertices, (n, 3) float64."""
+    rest = vertices
+    marks = reference.vertices[reference.landmarks]
+    out = rest.copy()
+    weight = _falloff(rest, marks[30], 4.0)
+    out += weight[:, None] * np.array([0.0, -1.5, 4.5])
+    weight = _falloff(rest, marks[30] + np.array([0, 0, 1.0]), 2.5)
+    out += weight[:, None] * np.array([0.0, -1.2, 2.4])
+    chin = marks[8]
+    weight = _falloff(rest, chin, 5.0)
+    out += weight[:, None] * np.array([0.0, -2.2, 1.8])
+    for side in (-1.0, 1.0):
+        ear = np.array([side * 7.6, 1.0, 2.0])
+        weight = _falloff(rest, ear, 4.0)
+        out += weight[:, None] * ((rest - ear) * np.array([0.9, 0.6, 0.2]) + np.array([side * 1.6, 1.8, -0.5]))
+    brow = marks[[19, 24]].mean(axis=0)
+    weight = _falloff(rest, brow, 5.0)
+    out += weight[:, None] * np.array([0.0, -0.3, 0.9])
+    return out
+
+
+def sculpt_alien(reference: Reference, vertices: np.ndarray) -> np.ndarray:
+    """A huge-craniumed, narrow-chinned, big-eyed alien sculpted from (head) vertices, (n, 3) float64."""
+    rest = vertices
+    marks = reference.vertices[reference.landmarks]
+    out = rest.copy()
+    crown = marks[27] + np.array([0.0, 9.0, -6.0])
+    weight = _falloff(rest, crown, 14.0)
+    out += 0.35 * weight[:, None] * (rest - crown) * np.array([1.0, 1.2, 1.0])
+    for eye in EYE_LANDMARKS:
+        centre = marks[list(eye)].mean(axis=0)
+        weight = _falloff(rest, centre, 4.5)
+        out += 0.7 * weight[:, None] * (rest - centre) * np.array([1.2, 0.8, 0.1])
+    jaw = marks[8] + np.array([0.0, 2.0, -3.0])
+    weight = _falloff(rest, jaw, 9.0)
+    out += -0.3 * weight[:, None] * (rest - jaw) * np.array([1.0, 0.2, 0.3])
+    nose = marks[30]
+    weight = _falloff(rest, nose, 3.0)
+    out += weight[:, None] * np.array([0.0, 0.0, -1.2])
     return out
 
 
@@ -105,3 +149,16 @@ def demo_faces() -> tuple[Face, Face]:
         make(vertices=human.copy(), texture=human_texture, name="demo human"),
         make(vertices=artistic.copy(), texture=artistic_texture, name="demo cartoon"),
     )
+
+
+DEMO_MESHES = ("cartoon", "goblin", "alien", "human")
+
+
+def demo_mesh_path(name: str):
+    """The shipped demo face ``name`` (one of ``DEMO_MESHES``) in a topology of its own, as a PLY
+    with vertex colours and its ``.landmarks.json`` sidecar beside it."""
+    import importlib.resources
+
+    if name not in DEMO_MESHES:
+        raise ValueError(f"no demo mesh {name!r}; there are {', '.join(DEMO_MESHES)}")
+    return importlib.resources.files("facecore.assets.demo_meshes").joinpath(f"{name}.ply")

@@ -1,0 +1,1 @@
+"""Demo faces in topologies of their own (made by tools/make_demo_meshes.py)."""
