@@ -185,6 +185,10 @@ def _check_landmarks(landmarks: dict[int, np.ndarray], mesh: trimesh.Trimesh, pa
         raise LandmarkError(f"landmarks {names} are off the surface (more than 5 % of its size away)", path)
 
 
+NON_MANIFOLD_SHARE = 0.01
+MAIN_PART_SHARE = 0.5
+
+
 def _check_mesh(face: Face, path) -> trimesh.Trimesh:
     mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)
     if len(face.vertices) < 50 or len(face.faces) < 50:
@@ -192,6 +196,20 @@ def _check_mesh(face: Face, path) -> trimesh.Trimesh:
     areas = mesh.area_faces
     if not (areas > 0).any() or mesh.area <= 0:
         raise RegistrationError("mesh is degenerate (no triangle has an area)", path)
+    edges = np.sort(mesh.edges, axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if (counts > 2).mean() > NON_MANIFOLD_SHARE:
+        raise RegistrationError(
+            f"mesh is non-manifold: {int((counts > 2).sum())} edges are shared by more than two triangles", path
+        )
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    part_area = np.bincount(labels, weights=areas)
+    if part_area.max() < MAIN_PART_SHARE * mesh.area:
+        raise RegistrationError(
+            f"mesh falls apart into {len(part_area)} pieces and none holds half its area; it needs one surface "
+            "for the face (separate eyes, teeth or hair are fine)",
+            path,
+        )
     return mesh
 
 

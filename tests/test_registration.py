@@ -149,3 +149,44 @@ def test_register_command_writes_the_reference_topology(remeshed, tmp_path):
     facecore.reference.require_reference_topology(registered)
     assert registered.texture is not None
     json.loads((tmp_path / "scan.landmarks.json").read_text())
+
+
+def test_holes_and_a_whole_scalp_do_not_derail_the_fit(remeshed, reference):
+    face, truth, landmarks, _ = remeshed
+    mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)
+    cheek = truth[reference.landmarks[[2, 31, 40]]].mean(axis=0)
+    keep = np.linalg.norm(mesh.triangles_center - cheek, axis=1) > 1.5
+    holed = facecore.Face(face.vertices, face.faces[keep], name="holed.obj")
+    registration = register(holed, reference, landmarks=landmarks)
+    errors = relative_errors(registration, truth)
+    print(f"with a 3 cm hole in the cheek: median {100 * np.median(errors):.3f} %")
+    assert np.median(errors) <= 0.005
+
+
+def test_low_poly_mesh_registers(reference):
+    truth = held_out_human(reference, 6)
+    low = trimesh.Trimesh(truth, reference.faces, process=False).simplify_quadric_decimation(face_count=900)
+    landmarks = {i: truth[reference.landmarks[i]] for i in range(68)}
+    registration = register(facecore.Face(np.asarray(low.vertices), np.asarray(low.faces), name="low.obj"),
+                            reference, landmarks=landmarks)
+    errors = relative_errors(registration, truth)
+    print(f"low-poly ({len(low.vertices)} vertices): median {100 * np.median(errors):.3f} %")
+    assert len(low.vertices) < 600 and np.median(errors) <= 0.02
+
+
+def test_fragmented_and_non_manifold_meshes_are_refused(reference):
+    rng = np.random.default_rng(2)
+    soup = trimesh.util.concatenate([trimesh.creation.icosphere(1, radius=0.3).apply_translation(rng.normal(size=3) * 5)
+                                     for _ in range(30)])
+    with pytest.raises(RegistrationError, match="falls apart"):
+        register(facecore.Face(soup.vertices, soup.faces, name="soup.obj"), reference, landmarks={})
+    # Two extra fins on every edge of a closed box: each edge is shared by four triangles.
+    box = trimesh.creation.box().subdivide().subdivide()
+    edges = box.edges_unique
+    first_tips = np.arange(len(edges)) + len(box.vertices)
+    second_tips = first_tips + len(edges)
+    midpoints = box.vertices[edges].mean(axis=1)
+    vertices = np.vstack([box.vertices, midpoints + 0.3, midpoints + 0.6])
+    faces = np.vstack([box.faces, np.c_[edges, first_tips], np.c_[edges, second_tips]])
+    with pytest.raises(RegistrationError, match="non-manifold"):
+        register(facecore.Face(vertices, faces, name="fins.obj"), reference, landmarks={})
