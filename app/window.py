@@ -22,6 +22,13 @@ from vtk.util.numpy_support import numpy_to_vtk
 import facecore
 
 SLIDER_STEPS = 1000
+MODE_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
+MESH_FILTER = "Meshes (*.obj *.ply *.stl *.off *.glb *.gltf);;All files (*)"
+
+
+def _shown(face) -> facecore.Face:
+    """What a viewport shows of an input: the mesh as the user brought it."""
+    return face.source if isinstance(face, facecore.Registration) else face
 SKIN = "#d9a88c"
 BACKGROUND = "#2b2d31"
 
@@ -102,11 +109,12 @@ class FaceView(QtInteractor):
 class EmbodyWindow(QtWidgets.QMainWindow):
     """Three linked viewports (human, result, artistic) and the threshold slider."""
 
-    def __init__(self, model: facecore.FaceModel, human: facecore.Face, artistic: facecore.Face, threshold=0.5):
+    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5):
         super().__init__()
         self.setWindowTitle("embody")
-        self.resize(1500, 640)
+        self.resize(1500, 680)
         self.model, self.human, self.artistic = model, human, artistic
+        self.mode, self.human_hue = "ie", 0.0
         self.blend = facecore.IdentityBlend(model, human, artistic)
 
         central = QtWidgets.QWidget(self)
@@ -130,13 +138,27 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         controls.addWidget(self.slider, 1)
         controls.addWidget(QtWidgets.QLabel("style", central))
         controls.addWidget(self.value_label)
+        self.mode_box = QtWidgets.QComboBox(central)
+        for mode, label in MODE_LABELS.items():
+            self.mode_box.addItem(label, mode)
+        self.mode_box.setToolTip("identity engineering, or the paper's baselines to compare with")
+        controls.addWidget(self.mode_box)
+        self.hue_slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, central)
+        self.hue_slider.setRange(0, 100)
+        self.hue_slider.setMaximumWidth(120)
+        self.hue_slider.setToolTip("human hue: how far the colour moves toward the human's")
+        controls.addWidget(QtWidgets.QLabel("human hue", central))
+        controls.addWidget(self.hue_slider)
         layout.addLayout(controls)
         self.setCentralWidget(central)
+        self._build_menus()
 
-        self.human_view.show_face(human)
+        self.human_view.show_face(_shown(human))
         self.result_view.show_face(self.blend.at(threshold))
-        self.artistic_view.show_face(artistic)
+        self.artistic_view.show_face(_shown(artistic))
         self._link_cameras()
+        self.mode_box.currentIndexChanged.connect(self._on_mode)
+        self.hue_slider.valueChanged.connect(self._on_hue)
 
         self._pending: float | None = None
         self._coalesce = QtCore.QTimer(self)
@@ -150,6 +172,88 @@ class EmbodyWindow(QtWidgets.QMainWindow):
     @property
     def threshold(self) -> float:
         return self.slider.value() / SLIDER_STEPS
+
+    def _build_menus(self) -> None:
+        menu = self.menuBar().addMenu("&File")
+        toolbar = self.addToolBar("File")
+        for label, shortcut, slot in (
+            ("Open &human face…", "Ctrl+O", lambda: self.open_face("human")),
+            ("Open &artistic face…", "Ctrl+Shift+O", lambda: self.open_face("artistic")),
+            ("&Export result…", "Ctrl+E", self.export_result),
+        ):
+            action = QtGui.QAction(label, self)
+            action.setShortcut(QtGui.QKeySequence(shortcut))
+            action.triggered.connect(slot)
+            menu.addAction(action)
+            toolbar.addAction(action)
+        menu.addSeparator()
+        quit_action = QtGui.QAction("&Quit", self)
+        quit_action.setShortcut(QtGui.QKeySequence("Ctrl+Q"))
+        quit_action.triggered.connect(self.close)
+        menu.addAction(quit_action)
+
+    def _error(self, error: Exception) -> None:
+        QtWidgets.QMessageBox.critical(self, "embody", str(error))
+
+    def open_face(self, role: str, path: str | None = None) -> bool:
+        """Load a human or artistic face (from a dialog when no path is given); keeps the old one on error."""
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getOpenFileName(self, f"Open {role} face", "", MESH_FILTER)
+            if not path:
+                return False
+        try:
+            face = facecore.load_face(path)
+            if not facecore.reference.is_reference_topology(face.vertices, face.faces):
+                face = facecore.register(face, self.model, path=path)
+            human = face if role == "human" else self.human
+            artistic = face if role == "artistic" else self.artistic
+            blend = facecore.IdentityBlend(self.model, human, artistic, mode=self.mode, human_hue=self.human_hue)
+        except Exception as error:  # an exception escaping a Qt slot aborts the process
+            self._error(error)
+            return False
+        self.human, self.artistic, self.blend = human, artistic, blend
+        (self.human_view if role == "human" else self.artistic_view).show_face(_shown(face))
+        self.result_view.show_face(self.blend.at(self.threshold))
+        for view in self.views:
+            view.render()
+        self._show_threshold(self.threshold)
+        return True
+
+    def export_result(self, path: str | None = None) -> list[Path] | None:
+        """Write the result at the current threshold (on the artist's own mesh where it has one)."""
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export result", "character.obj", "OBJ (*.obj)")
+            if not path:
+                return None
+        try:
+            written = facecore.save_obj(self.blend.at(self.threshold), path)
+        except Exception as error:
+            self._error(error)
+            return None
+        self.statusBar().showMessage(f"exported {', '.join(p.name for p in written)}")
+        return written
+
+    def _rebuild(self) -> None:
+        try:
+            self.blend = facecore.IdentityBlend(self.model, self.human, self.artistic, mode=self.mode,
+                                                human_hue=self.human_hue)
+        except Exception as error:
+            self._error(error)
+            return
+        self._on_slider(self.slider.value())
+
+    def _on_mode(self, index: int) -> None:
+        self.mode = self.mode_box.itemData(index)
+        self._rebuild()
+
+    def _on_hue(self, value: int) -> None:
+        self.human_hue = value / 100
+        try:
+            self.blend.set_human_hue(self.human_hue)
+        except Exception as error:
+            self._error(error)
+            return
+        self._on_slider(self.slider.value())
 
     def _link_cameras(self) -> None:
         camera = self.result_view.renderer.GetActiveCamera()
@@ -179,20 +283,24 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         t, self._pending = self._pending, None
         try:
             started = time.perf_counter()
-            vertices = self.blend.vertices_at(t)
-            texture = self.blend.texture_at(t)
+            if self.blend.own_mesh is not None:
+                vertices, texture = self.blend.own_vertices_at(t), self.blend.own_texture_at(t)
+            else:
+                vertices, texture = self.blend.vertices_at(t), self.blend.texture_at(t)
             solved = time.perf_counter()
             self.result_view.update_face(vertices, texture)
             rendered = time.perf_counter()
         except Exception as error:  # an exception escaping a Qt slot aborts the process
-            QtWidgets.QMessageBox.critical(self, "embody", str(error))
+            self._error(error)
             return
         self._show_threshold(t, core=solved - started, render=rendered - solved)
 
     def _show_threshold(self, t: float, core: float | None = None, render: float | None = None) -> None:
         self.value_label.setText(f"t = {t:.3f}")
-        counts = self.blend.selection(t).transferred
-        message = "transferred: " + ", ".join(f"{name} {count}/99" for name, count in counts.items())
+        selection = self.blend.selection(t)
+        message = "transferred: " + ", ".join(
+            f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items()
+        )
         if core is not None:
             message += f"   |   core {core * 1e3:.1f} ms, render {render * 1e3:.1f} ms"
         self.statusBar().showMessage(message)

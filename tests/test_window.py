@@ -65,3 +65,45 @@ def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tm
     assert image.shape[0] > 300 and image.shape[1] > 900
     skin_green = (image[..., 1] > image[..., 0] + 20) & (image[..., 1] > 120)
     assert skin_green.mean() > 0.05  # the cartoon's green skin is rendered, not an empty window
+
+
+def test_opening_a_corrupt_file_shows_an_error_and_keeps_the_face(window, tmp_path, monkeypatch):
+    from PySide6 import QtWidgets
+
+    shown = []
+    monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
+    (tmp_path / "broken.obj").write_text("v 0 0 0\nf 1 2 3 4\n")
+    before = np.array(window.human_view.mesh.points)
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "broken.obj"), ""))
+    assert window.open_face("human") is False
+    assert shown and "broken.obj" in shown[0]
+    assert np.array_equal(np.array(window.human_view.mesh.points), before)
+
+
+def test_open_and_export_through_the_dialog_code_paths(window, tmp_path, monkeypatch, demo, reference):
+    import facecore
+    from PySide6 import QtWidgets
+
+    from facecore.dataset import held_out_human
+
+    other = facecore.Face(held_out_human(reference, 9), reference.faces, reference.uv, demo[0].texture, name="other")
+    facecore.save_obj(other, tmp_path / "other.obj")
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "other.obj"), ""))
+    assert window.open_face("human") is True
+    assert np.allclose(window.human_view.mesh.points, other.vertices, atol=1e-6)
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getSaveFileName", lambda *a, **k: (str(tmp_path / "out.obj"), ""))
+    written = window.export_result()
+    assert {p.name for p in written} == {"out.obj", "out.mtl", "out.png"}
+    assert "map_Kd out.png" in (tmp_path / "out.mtl").read_text()
+    again = facecore.load_face(tmp_path / "out.obj")
+    assert np.allclose(again.vertices, window.blend.at(window.threshold).vertices, atol=1e-6)
+
+
+def test_mode_switch_changes_the_result(window, qtbot):
+    window.slider.setValue(300)
+    qtbot.waitUntil(lambda: window._pending is None)
+    engineered = np.array(window.result_view.mesh.points)
+    window.mode_box.setCurrentIndex(1)
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert window.blend.mode == "linear"
+    assert np.abs(np.array(window.result_view.mesh.points) - engineered).max() > 0.01
