@@ -163,13 +163,20 @@ def _command_dataset_sheet(args) -> int:
     return 0
 
 
-def _command_screenshot(args) -> int:
+def _require_display(what: str) -> None:
+    """A window needs a display: say so in one line instead of letting Qt abort the process."""
     import os
 
     from facecore.errors import EmbodyError
 
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        raise EmbodyError("embody screenshot needs a display (run it under xvfb-run on a machine without one)")
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("QT_QPA_PLATFORM")
+    ):
+        raise EmbodyError(f"{what} needs a display (none is set; on a machine without one, run it under xvfb-run)")
+
+
+def _command_screenshot(args) -> int:
+    _require_display("embody screenshot")
     from app.window import screenshot
 
     print(f"wrote {screenshot(args.output, args.human, args.artistic, args.threshold, args.model)}")
@@ -177,6 +184,7 @@ def _command_screenshot(args) -> int:
 
 
 def _command_app(args) -> int:
+    _require_display("the embody window")
     from app.window import run
 
     return run(human=args.human, artistic=args.artistic, threshold=args.threshold)

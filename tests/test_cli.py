@@ -122,3 +122,11 @@ def test_bench_json_reports_every_stage(model_file):
         assert report[key]["n"] == 200 and report[key]["median_ms"] > 0
     assert report["plain_agreement_cm"] < 1e-6
     assert report["model"]["memory_mb"] > 0 and report["model"]["cache_load"]["median_ms"] > 0
+
+
+def test_window_without_a_display_is_one_line(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
+    assert_one_line_error(run(env=env), "needs a display")
+    assert_one_line_error(run("screenshot", "-o", tmp_path / "w.png", env=env), "needs a display")
