@@ -60,18 +60,8 @@ def render_sheet(faces: list[facecore.Face], titles: list[str], columns: int = 4
 
 def save_png(image: np.ndarray, path: str | Path) -> Path:
     """Write an image as PNG atomically."""
-    import os
-    import tempfile
-
     path = Path(path)
     facecore.meshio.check_output_path(path.with_suffix(".obj"))
-    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            Image.fromarray(image).save(stream, format="PNG", optimize=True)
-        os.chmod(temp, 0o644)
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    with facecore.meshio.atomic_file(path) as stream:
+        Image.fromarray(image).save(stream, format="PNG", optimize=True)
     return path

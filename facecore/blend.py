@@ -316,6 +316,10 @@ class IdentityBlend:
         self.timings["solve"] = time.perf_counter() - assembled
         return vertices
 
+    def _scatter_change(self, change: np.ndarray) -> None:
+        """Write the masked change (2, M) into the working-resolution images (zero outside the mask)."""
+        self._delta.reshape(2, -1)[:, self.model.texture.work_map.texels] = change
+
     def texture_at(self, t: float) -> np.ndarray | None:
         """Result texture (1024, 1024, 3) uint8 at threshold t, or the artistic face's colour as it is.
 
@@ -326,9 +330,7 @@ class IdentityBlend:
             self.timings["texture"] = 0.0
             return self.artistic.texture
         started = time.perf_counter()
-        work_map = self.model.texture.work_map
-        flat = self._delta.reshape(2, -1)
-        flat[:, work_map.texels] = change
+        self._scatter_change(change)
         artistic = self.artistic_texture
         synthesise_rgb(
             artistic.saturation, artistic.value, self._delta[0], self._delta[1], self._hue_coefficients, self.texture_image
@@ -353,9 +355,7 @@ class IdentityBlend:
         change = self.texture_change_at(t)
         if change is None or self.own_mesh.texture is None:
             return source.texture
-        work_map = self.model.texture.work_map
-        flat = self._delta.reshape(2, -1)
-        flat[:, work_map.texels] = change
+        self._scatter_change(change)
         started = time.perf_counter()
         out = np.array(source.texture[..., :3], np.uint8, copy=True)
         self.own_mesh.texture_image(self._delta[0], self._delta[1], self._own_coefficients, out)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -26,11 +25,12 @@ from threadpoolctl import threadpool_limits
 from .dataset import DATASET_SEED, folder_faces, sample_humans
 from .errors import ModelError
 from .gradients import GeometryFeatures, RestFrames
+from .meshio import atomic_file
 from .reference import Reference, load_reference
 from .solve import PoissonSolver
 from .skin import SKIN_GENERATOR, dataset_tones, texture_seed
 from .spaces import PCASpace, fit_pca
-from .texture import TexelMap, TextureSpace, fit_texture_space, texture_tone
+from .texture import TexelMap, TextureSpace, fit_texture_space, split_texture
 
 MODEL_FORMAT = 2
 TEXTURE_RESOLUTION = 256
@@ -266,7 +266,7 @@ def build_model(
             faces, seeds, TEXTURE_RESOLUTION, lambda f: progress(0.45 + 0.4 * f, "generating skin textures")
         )
     elif all(texture is not None for texture in textures):
-        tones = np.stack([texture_tone(texture, work_map) for texture in textures])
+        tones = np.stack([split_texture(texture, work_map).tone for texture in textures])
     else:
         tones = None
     texture = None
@@ -318,14 +318,8 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
                 f"{name}.weights": space.weights,
             }
         )
-    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            np.savez(stream, **arrays)
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as stream:
+        np.savez(stream, **arrays)
     return path
 
 

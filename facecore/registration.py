@@ -28,7 +28,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from .errors import InputError
-from .meshio import Face
+from .meshio import Face, atomic_file
 from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
 
@@ -135,15 +135,10 @@ def sidecar_landmarks(mesh_path: str | os.PathLike) -> dict[int, np.ndarray]:
 
 def write_landmarks(landmarks: dict[int, np.ndarray], path: str | os.PathLike) -> Path:
     """Write a landmark sidecar atomically."""
-    import tempfile
-
     path = Path(path)
     text = json.dumps({"ibug68": {str(k): [float(c) for c in v] for k, v in sorted(landmarks.items())}}, indent=1)
-    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    with os.fdopen(handle, "w") as stream:
-        stream.write(text)
-    os.chmod(temp, 0o644)
-    os.replace(temp, path)
+    with atomic_file(path) as stream:
+        stream.write(text.encode())
     return path
 
 

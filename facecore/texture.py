@@ -302,13 +302,6 @@ def reference_layout_texture(face, reference) -> np.ndarray | None:
     return pad_outside(layout.to_image(colours), layout.mask)
 
 
-def texture_tone(texture: np.ndarray, work_map: TexelMap) -> np.ndarray:
-    """S and V (2, M) of an sRGB texture in the reference layout, at the working resolution."""
-    image = resize_texture(np.asarray(texture, np.uint8)[..., :3], TEXTURE_SIZE)
-    hsv = to_hsv(image)
-    return np.stack([downsample(hsv[..., c], work_map.size).ravel()[work_map.texels] for c in (1, 2)])
-
-
 @dataclass(frozen=True, eq=False)
 class FaceTexture:
     """A face's texture split the way the texture space uses it.
@@ -325,6 +318,15 @@ class FaceTexture:
     saturation: np.ndarray
     value: np.ndarray
     tone: np.ndarray
+
+
+def split_texture(texture: np.ndarray, work_map: TexelMap) -> FaceTexture:
+    """HSV of an sRGB texture in the reference layout (resized to 1024² if needed), with its S
+    and V block-averaged to the working resolution of ``work_map``."""
+    image = resize_texture(np.asarray(texture, np.uint8)[..., :3], TEXTURE_SIZE)
+    hsv = to_hsv(image)
+    tone = np.stack([downsample(hsv[..., c], work_map.size).ravel()[work_map.texels] for c in (1, 2)])
+    return FaceTexture(hsv[..., 0], hsv[..., 1], hsv[..., 2], tone)
 
 
 @dataclass(frozen=True, eq=False)
@@ -362,10 +364,7 @@ class TextureSpace:
 
     def split(self, texture: np.ndarray) -> FaceTexture:
         """HSV of an sRGB texture in the reference layout (resized to 1024² if needed)."""
-        image = resize_texture(np.asarray(texture, np.uint8)[..., :3], TEXTURE_SIZE)
-        hsv = to_hsv(image)
-        tone = np.stack([downsample(hsv[..., c], self.resolution).ravel()[self.work_map.texels] for c in (1, 2)])
-        return FaceTexture(hsv[..., 0], hsv[..., 1], hsv[..., 2], tone)
+        return split_texture(texture, self.work_map)
 
     def project(self, tone: np.ndarray) -> np.ndarray:
         """Coefficients (K,) of a face's working-resolution tone (2, M)."""
