@@ -1,155 +1,114 @@
 """The desktop window: human, result and artistic face side by side, and the identity slider.
 
-Only the result viewport re-renders on a slider change, and its mesh is updated in place (points
-and normals written into the existing VTK arrays). Slider events are coalesced: the newest value
-is solved once the event queue is empty, so the picture never lags behind the slider.
+Only the result viewport re-renders on a slider change, and its mesh is updated in place. Slider
+events are coalesced: the newest value is solved once the event queue is empty, so the picture
+never lags behind the slider. Loading a face (registration, preparing the blend) runs in a worker
+thread behind a progress dialog that can cancel it; the window keeps what it shows until the new
+face is ready, and keeps it for good if loading fails.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import pyvista as pv
-import scipy.sparse as sp
-import vtk
-from pyvistaqt import QtInteractor
 from PySide6 import QtCore, QtGui, QtWidgets
-from vtk.util.numpy_support import numpy_to_vtk
 
 import facecore
+from facecore.errors import CancelledError
+from facecore.reference import is_reference_topology
+from facecore.registration import sidecar_landmarks, sidecar_path
+
+from .picker import LandmarkPicker
+from .session import SESSION_FILTER, FaceSource, Session, read_session, write_session
+from .tasks import BackgroundTask
+from .views import FaceView
 
 SLIDER_STEPS = 1000
+HUE_STEPS = 100
 MODE_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
 MESH_FILTER = "Meshes (*.obj *.ply *.stl *.off *.glb *.gltf);;All files (*)"
+RECENT_LIMIT = 8
+ROLES = ("human", "artistic")
 
 
 def _shown(face) -> facecore.Face:
     """What a viewport shows of an input: the mesh as the user brought it."""
     return face.source if isinstance(face, facecore.Registration) else face
-SKIN = "#d9a88c"
-BACKGROUND = "#2b2d31"
 
 
-def _polydata(vertices: np.ndarray, faces: np.ndarray) -> pv.PolyData:
-    cells = np.hstack([np.full((len(faces), 1), 3, np.int64), faces]).ravel()
-    return pv.PolyData(np.array(vertices, np.float64), cells)
+def _prepared_face(face: facecore.Face, path, model, landmarks, progress):
+    """A loaded mesh made ready for blending: registered unless it is in the reference topology."""
+    if is_reference_topology(face.vertices, face.faces):
+        return face
+    return facecore.register(face, model, landmarks=landmarks, path=path, progress=progress)
 
 
-class VertexNormals:
-    """Area-weighted vertex normals of a fixed topology, as one sparse product per update."""
+class _ValueCommand(QtGui.QUndoCommand):
+    """An undoable change of one control (the threshold slider, the mode, the human hue)."""
 
-    def __init__(self, faces: np.ndarray, n_vertices: int):
-        self.faces = faces
-        rows = faces.ravel()
-        cols = np.repeat(np.arange(len(faces)), 3)
-        self.incidence = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, len(faces)))
+    def __init__(self, window: "EmbodyWindow", control: str, old, new, text: str):
+        super().__init__(text)
+        self.window, self.control, self.old, self.new = window, control, old, new
 
-    def __call__(self, vertices: np.ndarray) -> np.ndarray:
-        p0, p1, p2 = (vertices[self.faces[:, k]] for k in range(3))
-        normals = self.incidence @ np.cross(p1 - p0, p2 - p0)
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
-        return normals
+    def redo(self) -> None:
+        self.window._set_control(self.control, self.new)
 
-
-class FaceView(QtInteractor):
-    """One viewport showing one face mesh, front view, lit, without the default 5 Hz re-render."""
-
-    def __init__(self, parent, title: str):
-        super().__init__(parent, auto_update=False, multi_samples=0)
-        self.set_background(BACKGROUND)
-        self.title = title
-        self.mesh: pv.PolyData | None = None
-        self._normals: VertexNormals | None = None
-
-    def show_face(self, face: facecore.Face) -> None:
-        """Show a face (replacing the one shown; ``clear()`` would also remove the lights)."""
-        self.mesh = _polydata(face.vertices, face.faces)
-        self._normals = VertexNormals(np.asarray(face.faces), len(face.vertices))
-        self.mesh.point_data["Normals"] = self._normals(face.vertices)
-        self.mesh.point_data.active_normals_name = "Normals"
-        self.texture_buffer = None
-        if face.texture is not None and face.uv is not None:
-            self.mesh.active_texture_coordinates = np.asarray(face.uv, np.float64)
-            actor = self.add_mesh(self.mesh, texture=self._owned_texture(face.texture), specular=0.1, name="face")
-        else:
-            actor = self.add_mesh(self.mesh, color=SKIN, specular=0.15, name="face")
-        actor.prop.interpolation = "gouraud"  # with our own normals, updated in place
-        self.add_text(self.title, font_size=10, color="white", name="title")
-
-    def _owned_texture(self, image: np.ndarray) -> vtk.vtkTexture:
-        """A VTK texture reading a buffer of ours (bottom-up rows, as VTK wants), so an update is a copy."""
-        height, width = image.shape[:2]
-        self.texture_buffer = np.ascontiguousarray(image[::-1, :, :3])
-        self._texture_array = numpy_to_vtk(self.texture_buffer.reshape(-1, 3), deep=0)
-        self._texture_image = vtk.vtkImageData()
-        self._texture_image.SetDimensions(width, height, 1)
-        self._texture_image.GetPointData().SetScalars(self._texture_array)
-        texture = vtk.vtkTexture()
-        texture.SetInputData(self._texture_image)
-        texture.InterpolateOn()
-        return texture
-
-    def update_face(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> None:
-        """Write new positions, normals (and texels) into the existing VTK arrays, then re-render."""
-        self.mesh.points[:] = vertices
-        self.mesh.point_data["Normals"][:] = self._normals(vertices)
-        self.mesh.GetPoints().Modified()
-        self.mesh.GetPointData().GetNormals().Modified()
-        self.mesh.Modified()
-        if texture is not None and self.texture_buffer is not None:
-            np.copyto(self.texture_buffer, texture[::-1])
-            self._texture_array.Modified()
-            self._texture_image.Modified()
-        self.render()
+    def undo(self) -> None:
+        self.window._set_control(self.control, self.old)
 
 
 class EmbodyWindow(QtWidgets.QMainWindow):
-    """Three linked viewports (human, result, artistic) and the threshold slider."""
+    """Three linked viewports (human, result, artistic) and the threshold slider.
 
-    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5):
+    Parameters
+    ----------
+    model : FaceModel
+    human, artistic : Face or Registration
+    threshold : float
+        The slider's start value in [0, 1].
+    settings : QSettings, optional
+        Where recent files are kept (the user's embody settings by default).
+    sources : dict of role to FaceSource, optional
+        The files the given faces came from (``None``: embedded demo faces), for sessions.
+    """
+
+    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None, sources=None):
         super().__init__()
         self.setWindowTitle("embody")
         self.resize(1500, 680)
+        self.setAcceptDrops(False)
         self.model, self.human, self.artistic = model, human, artistic
+        self.sources: dict[str, FaceSource | None] = {"human": None, "artistic": None, **(sources or {})}
         self.mode, self.human_hue = "ie", 0.0
         self.blend = facecore.IdentityBlend(model, human, artistic)
+        self.settings = settings if settings is not None else QtCore.QSettings("embody", "embody")
+        self.undo_stack = QtGui.QUndoStack(self)
+        self.task: BackgroundTask | None = None
+        self.picker: LandmarkPicker | None = None
+        self.progress_dialog: QtWidgets.QProgressDialog | None = None
+        self.last_update: dict[str, float] = {}
+        self._restoring = False
+        self._committed = {"threshold": threshold, "mode": "ie", "human_hue": 0.0}
 
         central = QtWidgets.QWidget(self)
         layout = QtWidgets.QVBoxLayout(central)
         views = QtWidgets.QHBoxLayout()
-        self.human_view = FaceView(central, "human (identity)")
+        self.human_view = FaceView(central, "human (identity)", accepts_drops=True)
         self.result_view = FaceView(central, "result")
-        self.artistic_view = FaceView(central, "artistic (style)")
+        self.artistic_view = FaceView(central, "artistic (style)", accepts_drops=True)
+        for view in (self.human_view, self.artistic_view):
+            view.setToolTip("drop a mesh file here to open it")
         self.views = (self.human_view, self.result_view, self.artistic_view)
         for view in self.views:
             views.addWidget(view.interactor, 1)
         layout.addLayout(views, 1)
-
-        controls = QtWidgets.QHBoxLayout()
-        self.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, central)
-        self.slider.setRange(0, SLIDER_STEPS)
-        self.slider.setToolTip("threshold t: left takes more of the human's identity, right keeps the style")
-        self.value_label = QtWidgets.QLabel(central)
-        self.value_label.setMinimumWidth(70)
-        controls.addWidget(QtWidgets.QLabel("identity", central))
-        controls.addWidget(self.slider, 1)
-        controls.addWidget(QtWidgets.QLabel("style", central))
-        controls.addWidget(self.value_label)
-        self.mode_box = QtWidgets.QComboBox(central)
-        for mode, label in MODE_LABELS.items():
-            self.mode_box.addItem(label, mode)
-        self.mode_box.setToolTip("identity engineering, or the paper's baselines to compare with")
-        controls.addWidget(self.mode_box)
-        self.hue_slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, central)
-        self.hue_slider.setRange(0, 100)
-        self.hue_slider.setMaximumWidth(120)
-        self.hue_slider.setToolTip("human hue: how far the colour moves toward the human's")
-        controls.addWidget(QtWidgets.QLabel("human hue", central))
-        controls.addWidget(self.hue_slider)
-        layout.addLayout(controls)
+        self.human_view.dropped.connect(lambda path: self.open_face("human", path))
+        self.artistic_view.dropped.connect(lambda path: self.open_face("artistic", path))
+        layout.addLayout(self._build_controls(central))
         self.setCentralWidget(central)
         self._build_menus()
 
@@ -157,103 +116,89 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.result_view.show_face(self.blend.at(threshold))
         self.artistic_view.show_face(_shown(artistic))
         self._link_cameras()
-        self.mode_box.currentIndexChanged.connect(self._on_mode)
-        self.hue_slider.valueChanged.connect(self._on_hue)
 
         self._pending: float | None = None
+        self._pending_since: float | None = None
         self._coalesce = QtCore.QTimer(self)
         self._coalesce.setSingleShot(True)
         self._coalesce.setInterval(0)
         self._coalesce.timeout.connect(self._apply_pending)
         self.slider.valueChanged.connect(self._on_slider)
+        self.slider.sliderReleased.connect(lambda: self._commit("threshold", self.threshold))
         self.slider.setValue(int(round(threshold * SLIDER_STEPS)))
-        self._show_threshold(threshold)
+        self.mode_box.currentIndexChanged.connect(self._on_mode)
+        self.hue_slider.valueChanged.connect(self._on_hue)
+        self.hue_slider.sliderReleased.connect(lambda: self._commit("human_hue", self.human_hue))
+        self._show_status(threshold)
 
-    @property
-    def threshold(self) -> float:
-        return self.slider.value() / SLIDER_STEPS
+    # --- layout -----------------------------------------------------------------------------
+
+    def _build_controls(self, parent) -> QtWidgets.QHBoxLayout:
+        controls = QtWidgets.QHBoxLayout()
+        self.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, parent)
+        self.slider.setRange(0, SLIDER_STEPS)
+        self.slider.setPageStep(SLIDER_STEPS // 20)
+        self.slider.setToolTip("threshold t: left takes more of the human's identity, right keeps the style")
+        self.value_label = QtWidgets.QLabel(parent)
+        self.value_label.setMinimumWidth(70)
+        controls.addWidget(QtWidgets.QLabel("identity", parent))
+        controls.addWidget(self.slider, 1)
+        controls.addWidget(QtWidgets.QLabel("style", parent))
+        controls.addWidget(self.value_label)
+        self.mode_box = QtWidgets.QComboBox(parent)
+        for mode, label in MODE_LABELS.items():
+            self.mode_box.addItem(label, mode)
+        self.mode_box.setToolTip("identity engineering, or the paper's baselines to compare with")
+        controls.addWidget(self.mode_box)
+        self.hue_slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, parent)
+        self.hue_slider.setRange(0, HUE_STEPS)
+        self.hue_slider.setMaximumWidth(120)
+        self.hue_slider.setToolTip("human hue: how far the colour moves toward the human's")
+        controls.addWidget(QtWidgets.QLabel("human hue", parent))
+        controls.addWidget(self.hue_slider)
+        return controls
+
+    def _action(self, label: str, slot, shortcut=None, menu=None, toolbar=None) -> QtGui.QAction:
+        action = QtGui.QAction(label, self)
+        if shortcut is not None:
+            action.setShortcut(QtGui.QKeySequence(shortcut))
+        action.triggered.connect(lambda *_: self._guarded(slot))
+        for place in (menu, toolbar):
+            if place is not None:
+                place.addAction(action)
+        return action
 
     def _build_menus(self) -> None:
         menu = self.menuBar().addMenu("&File")
         toolbar = self.addToolBar("File")
-        for label, shortcut, slot in (
-            ("Open &human face…", "Ctrl+O", lambda: self.open_face("human")),
-            ("Open &artistic face…", "Ctrl+Shift+O", lambda: self.open_face("artistic")),
-            ("&Export result…", "Ctrl+E", self.export_result),
-        ):
-            action = QtGui.QAction(label, self)
-            action.setShortcut(QtGui.QKeySequence(shortcut))
-            action.triggered.connect(slot)
-            menu.addAction(action)
-            toolbar.addAction(action)
+        toolbar.setObjectName("file toolbar")
+        self.open_actions = [
+            self._action("Open &human face…", lambda: self.open_face("human"), "Ctrl+O", menu, toolbar),
+            self._action("Open &artistic face…", lambda: self.open_face("artistic"), "Ctrl+Shift+O", menu, toolbar),
+        ]
+        self.recent_menu = menu.addMenu("Open &recent")
+        demo_menu = menu.addMenu("&Demo faces")
+        for name in facecore.demo.DEMO_MESHES:
+            role = "human" if name == "human" else "artistic"
+            self.open_actions.append(self._action(
+                f"{name} ({role}, own topology)",
+                lambda name=name, role=role: self.open_face(role, str(facecore.demo.demo_mesh_path(name))),
+                menu=demo_menu))
         menu.addSeparator()
-        quit_action = QtGui.QAction("&Quit", self)
-        quit_action.setShortcut(QtGui.QKeySequence("Ctrl+Q"))
-        quit_action.triggered.connect(self.close)
-        menu.addAction(quit_action)
-
-    def _error(self, error: Exception) -> None:
-        QtWidgets.QMessageBox.critical(self, "embody", str(error))
-
-    def open_face(self, role: str, path: str | None = None) -> bool:
-        """Load a human or artistic face (from a dialog when no path is given); keeps the old one on error."""
-        if path is None:
-            path, _ = QtWidgets.QFileDialog.getOpenFileName(self, f"Open {role} face", "", MESH_FILTER)
-            if not path:
-                return False
-        try:
-            face = facecore.load_face(path)
-            if not facecore.reference.is_reference_topology(face.vertices, face.faces):
-                face = facecore.register(face, self.model, path=path)
-            human = face if role == "human" else self.human
-            artistic = face if role == "artistic" else self.artistic
-            blend = facecore.IdentityBlend(self.model, human, artistic, mode=self.mode, human_hue=self.human_hue)
-        except Exception as error:  # an exception escaping a Qt slot aborts the process
-            self._error(error)
-            return False
-        self.human, self.artistic, self.blend = human, artistic, blend
-        (self.human_view if role == "human" else self.artistic_view).show_face(_shown(face))
-        self.result_view.show_face(self.blend.at(self.threshold))
-        for view in self.views:
-            view.render()
-        self._show_threshold(self.threshold)
-        return True
-
-    def export_result(self, path: str | None = None) -> list[Path] | None:
-        """Write the result at the current threshold (on the artist's own mesh where it has one)."""
-        if path is None:
-            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export result", "character.obj", "OBJ (*.obj)")
-            if not path:
-                return None
-        try:
-            written = facecore.save_obj(self.blend.at(self.threshold), path)
-        except Exception as error:
-            self._error(error)
-            return None
-        self.statusBar().showMessage(f"exported {', '.join(p.name for p in written)}")
-        return written
-
-    def _rebuild(self) -> None:
-        try:
-            self.blend = facecore.IdentityBlend(self.model, self.human, self.artistic, mode=self.mode,
-                                                human_hue=self.human_hue)
-        except Exception as error:
-            self._error(error)
-            return
-        self._on_slider(self.slider.value())
-
-    def _on_mode(self, index: int) -> None:
-        self.mode = self.mode_box.itemData(index)
-        self._rebuild()
-
-    def _on_hue(self, value: int) -> None:
-        self.human_hue = value / 100
-        try:
-            self.blend.set_human_hue(self.human_hue)
-        except Exception as error:
-            self._error(error)
-            return
-        self._on_slider(self.slider.value())
+        self.open_actions.append(self._action("Open &session…", self.open_session, "Ctrl+Shift+L", menu))
+        self._action("&Save session…", self.save_session, QtGui.QKeySequence.StandardKey.Save, menu)
+        menu.addSeparator()
+        self._action("&Export result…", self.export_result, "Ctrl+E", menu, toolbar)
+        menu.addSeparator()
+        self._action("&Quit", self.close, "Ctrl+Q", menu)
+        edit = self.menuBar().addMenu("&Edit")
+        undo = self.undo_stack.createUndoAction(self, "&Undo")
+        undo.setShortcut(QtGui.QKeySequence.StandardKey.Undo)
+        redo = self.undo_stack.createRedoAction(self, "&Redo")
+        redo.setShortcuts([QtGui.QKeySequence.StandardKey.Redo, QtGui.QKeySequence("Ctrl+Shift+Z")])
+        edit.addAction(undo)
+        edit.addAction(redo)
+        self._refresh_recent()
 
     def _link_cameras(self) -> None:
         camera = self.result_view.renderer.GetActiveCamera()
@@ -271,9 +216,35 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             if view is not source:
                 view.render()
 
+    # --- errors -----------------------------------------------------------------------------
+
+    def _error(self, error: Exception) -> None:
+        QtWidgets.QMessageBox.critical(self, "embody", str(error))
+
+    def _guarded(self, slot) -> None:
+        try:
+            slot()
+        except Exception as error:  # an exception escaping a Qt slot aborts the process
+            self._error(error)
+
+    # --- the slider and the other controls --------------------------------------------------
+
+    @property
+    def threshold(self) -> float:
+        return self.slider.value() / SLIDER_STEPS
+
+    @property
+    def busy(self) -> bool:
+        """Whether a face or session is still loading (a picker is open or a task is running)."""
+        return self.task is not None or self.picker is not None
+
     def _on_slider(self, value: int) -> None:
+        if self._pending is None:
+            self._pending_since = time.perf_counter()
         self._pending = value / SLIDER_STEPS
         self.value_label.setText(f"t = {self._pending:.3f}")
+        if not self.slider.isSliderDown():
+            self._commit("threshold", self._pending)
         if not self._coalesce.isActive():
             self._coalesce.start()
 
@@ -281,6 +252,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         if self._pending is None:
             return
         t, self._pending = self._pending, None
+        since = self._pending_since
         try:
             started = time.perf_counter()
             if self.blend.own_mesh is not None:
@@ -289,28 +261,325 @@ class EmbodyWindow(QtWidgets.QMainWindow):
                 vertices, texture = self.blend.vertices_at(t), self.blend.texture_at(t)
             solved = time.perf_counter()
             self.result_view.update_face(vertices, texture)
-            rendered = time.perf_counter()
         except Exception as error:  # an exception escaping a Qt slot aborts the process
             self._error(error)
             return
-        self._show_threshold(t, core=solved - started, render=rendered - solved)
+        self.last_update = {"waited": started - since, "core": solved - started, **self.result_view.timings}
+        self._show_status(t)
 
-    def _show_threshold(self, t: float, core: float | None = None, render: float | None = None) -> None:
+    def _commit(self, control: str, value) -> None:
+        """Record a finished change of a control as one undo step (a whole drag is one step)."""
+        old = self._committed[control]
+        if self._restoring or old == value:
+            return
+        self._committed[control] = value
+        if control == "mode":
+            label = f"mode: {MODE_LABELS[value]}"
+        else:
+            label = f"{control.replace('_', ' ')} {value:.3f}"
+        self.undo_stack.push(_ValueCommand(self, control, old, value, label))
+
+    def _set_control(self, control: str, value) -> None:
+        """Put a control to ``value`` without recording it (undo, redo, opening a session)."""
+        self._restoring = True
+        try:
+            self._committed[control] = value
+            if control == "threshold":
+                self.slider.setValue(int(round(value * SLIDER_STEPS)))
+            elif control == "mode":
+                self.mode_box.setCurrentIndex(list(MODE_LABELS).index(value))
+            else:
+                self.hue_slider.setValue(int(round(value * HUE_STEPS)))
+        finally:
+            self._restoring = False
+
+    def _on_mode(self, index: int) -> None:
+        mode = self.mode_box.itemData(index)
+        try:
+            blend = facecore.IdentityBlend(self.model, self.human, self.artistic, mode=mode, human_hue=self.human_hue)
+        except Exception as error:
+            self._error(error)
+            return
+        self.mode, self.blend = mode, blend
+        self._commit("mode", mode)
+        self._on_slider(self.slider.value())
+
+    def _on_hue(self, value: int) -> None:
+        amount = value / HUE_STEPS
+        try:
+            self.blend.set_human_hue(amount)
+        except Exception as error:
+            self._error(error)
+            return
+        self.human_hue = amount
+        if not self.hue_slider.isSliderDown():
+            self._commit("human_hue", amount)
+        self._on_slider(self.slider.value())
+
+    def _show_status(self, t: float) -> None:
         self.value_label.setText(f"t = {t:.3f}")
         selection = self.blend.selection(t)
         message = "transferred: " + ", ".join(
             f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items()
         )
-        if core is not None:
-            message += f"   |   core {core * 1e3:.1f} ms, render {render * 1e3:.1f} ms"
+        if self.last_update:
+            update = self.last_update
+            message += (f"   |   core {update['core'] * 1e3:.1f} ms, "
+                        f"render {(update['upload'] + update['render']) * 1e3:.1f} ms")
         self.statusBar().showMessage(message)
+
+    # --- loading faces ----------------------------------------------------------------------
+
+    def open_face(self, role: str, path: str | None = None, landmarks: dict | None = None) -> bool:
+        """Load a human or artistic face, from a dialog when no path is given.
+
+        A mesh in the reference topology is used as it is; any other is registered, with the
+        given landmarks, its sidecar, or landmarks placed in the picker when it has neither. The
+        work runs in a worker thread; the faces shown stay until the new one is ready, and for
+        good if anything fails.
+
+        Returns
+        -------
+        bool
+            False when nothing will change (cancelled, or an error was shown); True when the
+            face is loading or loaded (``busy`` tells which).
+        """
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        if self.busy:
+            self.statusBar().showMessage("still loading the last face; wait or cancel it first")
+            return False
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getOpenFileName(self, f"Open {role} face", self._last_folder(), MESH_FILTER)
+            if not path:
+                return False
+        try:
+            face = facecore.load_face(path)
+            if landmarks is None and not is_reference_topology(face.vertices, face.faces):
+                if sidecar_path(path).exists():
+                    landmarks = sidecar_landmarks(path)
+                else:
+                    return self._pick_landmarks(role, face, path)
+        except Exception as error:  # an exception escaping a Qt slot aborts the process
+            self._error(error)
+            return False
+        self._load({role: (face, Path(path), landmarks)})
+        return True
+
+    def _pick_landmarks(self, role: str, face: facecore.Face, path) -> bool:
+        self.picker = LandmarkPicker(face, self.model.reference, path, self)
+
+        def finished(result: int) -> None:
+            picker, self.picker = self.picker, None
+            picker.deleteLater()
+            if result == QtWidgets.QDialog.DialogCode.Accepted:
+                self._load({role: (face, Path(path), dict(picker.landmarks))})
+
+        self.picker.finished.connect(finished)
+        self.picker.open()
+        return True
+
+    def _load(self, faces: dict, settings: dict | None = None) -> None:
+        """Prepare the faces in ``faces`` (role → (Face, path, landmarks)) and the blend off the GUI thread."""
+        model, mode, hue = self.model, (settings or {}).get("mode", self.mode), (settings or {}).get(
+            "human_hue", self.human_hue)
+        current = {"human": self.human, "artistic": self.artistic}
+
+        def job(progress):
+            prepared = dict(current)
+            for number, (role, (face, path, landmarks)) in enumerate(faces.items()):
+                share = 1.0 / len(faces)
+
+                def staged(fraction, message, number=number, role=role):
+                    progress((number + fraction) * share * 0.9, f"{role} face: {message}")
+
+                progress(number * share * 0.9, f"{role} face: preparing")
+                prepared[role] = _prepared_face(face, path, model, landmarks, staged)
+            progress(0.92, "preparing the blend")
+            blend = facecore.IdentityBlend(model, prepared["human"], prepared["artistic"], mode=mode, human_hue=hue)
+            return prepared, blend
+
+        sources = {role: None if path is None else FaceSource(path, landmarks)
+                   for role, (_, path, landmarks) in faces.items()}
+        self.task = BackgroundTask(job, self)
+        self.progress_dialog = dialog = QtWidgets.QProgressDialog("Loading…", "Cancel", 0, 1000, self)
+        dialog.setWindowTitle("embody")
+        dialog.setWindowModality(QtCore.Qt.WindowModality.WindowModal)
+        dialog.setMinimumDuration(400)
+        dialog.setAutoClose(False)
+        dialog.setAutoReset(False)
+        dialog.canceled.connect(self.cancel_loading)
+        self.task.progressed.connect(self._on_progress)
+        self.task.succeeded.connect(lambda result: self._loaded(result, sources, settings))
+        self.task.failed.connect(self._load_failed)
+        self.task.finished.connect(self._task_finished)
+        for action in self.open_actions:
+            action.setEnabled(False)
+        self.task.start()
+
+    def cancel_loading(self) -> None:
+        """Stop the running registration at its next stage; what is shown stays."""
+        if self.task is not None:
+            self.task.requestInterruption()
+
+    def _on_progress(self, fraction: float, message: str) -> None:
+        if self.progress_dialog is not None:
+            self.progress_dialog.setLabelText(message)
+            self.progress_dialog.setValue(int(fraction * 1000))
+
+    def _loaded(self, result, sources: dict, settings: dict | None) -> None:
+        try:
+            prepared, blend = result
+            self.human, self.artistic, self.blend = prepared["human"], prepared["artistic"], blend
+            self.sources.update(sources)
+            if settings:
+                self._restore(settings)
+            for role, view in (("human", self.human_view), ("artistic", self.artistic_view)):
+                if role in sources:
+                    view.show_face(_shown(prepared[role]))
+            self.result_view.show_face(self.blend.at(self.threshold))
+            for view in self.views:
+                view.render()
+            self._show_status(self.threshold)
+            for role, source in sources.items():
+                if source is not None:
+                    self._remember(role, source.path)
+            names = ", ".join(f"{role} {source.path.name if source else 'demo face'}" for role, source in sources.items())
+            self.statusBar().showMessage(f"loaded {names}", 5000)
+        except Exception as error:
+            self._error(error)
+
+    def _restore(self, settings: dict) -> None:
+        """Put mode, hue and slider to a session's values; the blend already has them built in."""
+        self.mode, self.human_hue = settings["mode"], settings["human_hue"]
+        blockers = [QtCore.QSignalBlocker(w) for w in (self.mode_box, self.hue_slider, self.slider)]
+        self.mode_box.setCurrentIndex(list(MODE_LABELS).index(self.mode))
+        self.hue_slider.setValue(int(round(self.human_hue * HUE_STEPS)))
+        self.slider.setValue(int(round(settings["threshold"] * SLIDER_STEPS)))
+        del blockers
+        self._committed = {"threshold": self.threshold, "mode": self.mode, "human_hue": self.human_hue}
+        self._pending = None
+        self.undo_stack.clear()
+
+    def _load_failed(self, error: Exception) -> None:
+        if isinstance(error, CancelledError):
+            self.statusBar().showMessage("loading cancelled; nothing changed", 5000)
+        else:
+            self._error(error)
+
+    def _task_finished(self) -> None:
+        if self.progress_dialog is not None:
+            self.progress_dialog.close()
+            self.progress_dialog.deleteLater()
+            self.progress_dialog = None
+        if self.task is not None:
+            self.task.deleteLater()
+            self.task = None
+        for action in self.open_actions:
+            action.setEnabled(True)
+
+    # --- recent files -----------------------------------------------------------------------
+
+    def recent_files(self) -> list[tuple[str, str]]:
+        """(role, path) of the recently opened faces, newest first."""
+        try:
+            entries = json.loads(self.settings.value("recent", "[]"))
+        except (TypeError, ValueError):
+            return []
+        return [(role, path) for role, path in entries if role in ROLES and isinstance(path, str)]
+
+    def _remember(self, role: str, path) -> None:
+        entry = (role, str(Path(path).resolve()))
+        entries = [entry] + [e for e in self.recent_files() if e != entry]
+        self.settings.setValue("recent", json.dumps(entries[:RECENT_LIMIT]))
+        self.settings.setValue("folder", str(Path(entry[1]).parent))
+        self._refresh_recent()
+
+    def _last_folder(self) -> str:
+        return str(self.settings.value("folder", ""))
+
+    def _refresh_recent(self) -> None:
+        self.recent_menu.clear()
+        entries = self.recent_files()
+        for role, path in entries:
+            action = self.recent_menu.addAction(f"{Path(path).name}  ({role})")
+            action.setToolTip(path)
+            action.triggered.connect(lambda *_, role=role, path=path: self._guarded(lambda: self.open_face(role, path)))
+        self.recent_menu.setEnabled(bool(entries))
+
+    # --- sessions and export ----------------------------------------------------------------
+
+    def session(self) -> Session:
+        """The window's state as a Session (faces, landmarks, slider, mode, hue)."""
+        return Session(self.sources["human"], self.sources["artistic"], self.threshold, self.mode, self.human_hue)
+
+    def save_session(self, path: str | None = None) -> Path | None:
+        """Write the session to ``path`` (from a dialog when not given)."""
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save session", "session.embody.json", SESSION_FILTER)
+            if not path:
+                return None
+        try:
+            written = write_session(self.session(), path)
+        except Exception as error:
+            self._error(error)
+            return None
+        self.statusBar().showMessage(f"saved session {written.name}", 5000)
+        return written
+
+    def open_session(self, path: str | None = None) -> bool:
+        """Reopen a saved session; nothing changes unless all of it loads."""
+        if self.busy:
+            return False
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open session", self._last_folder(), SESSION_FILTER)
+            if not path:
+                return False
+        try:
+            session = read_session(path)
+            demo_human, demo_artistic = facecore.demo_faces()
+            faces = {}
+            for role, source, demo in (("human", session.human, demo_human),
+                                       ("artistic", session.artistic, demo_artistic)):
+                if source is None:
+                    faces[role] = (demo, None, None)
+                    continue
+                face = facecore.load_face(source.path)
+                landmarks = source.landmarks
+                if landmarks is None and not is_reference_topology(face.vertices, face.faces):
+                    landmarks = sidecar_landmarks(source.path)
+                faces[role] = (face, source.path, landmarks)
+        except Exception as error:
+            self._error(error)
+            return False
+        self._load(faces, {"mode": session.mode, "human_hue": session.human_hue, "threshold": session.threshold})
+        return True
+
+    def export_result(self, path: str | None = None) -> list[Path] | None:
+        """Write the result at the current threshold (on the artist's own mesh where it has one)."""
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export result", "character.obj", "OBJ (*.obj)")
+            if not path:
+                return None
+        try:
+            written = facecore.save_obj(self.blend.at(self.threshold), path)
+        except Exception as error:
+            self._error(error)
+            return None
+        self.statusBar().showMessage(f"exported {', '.join(p.name for p in written)}")
+        return written
 
     def closeEvent(self, event) -> None:
         self._coalesce.stop()
+        if self.task is not None:
+            self.task.requestInterruption()
+            self.task.wait()
+        if self.picker is not None:
+            self.picker.reject()
         for view in self.views:
             view.close()
         # Qt may destroy this object only at exit; the core must not wait for that.
-        self.blend = self.model = None
+        self.blend = self.model = self.human = self.artistic = None
         super().closeEvent(event)
 
 
@@ -330,9 +599,25 @@ def _model_with_progress(app: QtWidgets.QApplication) -> facecore.FaceModel:
         dialog.close()
 
 
-def _faces(human: str | None, artistic: str | None):
+def _faces(human: str | None, artistic: str | None, model) -> tuple[object, object, dict]:
+    """The faces to open the window on: files (registered when needed) or the embedded demo faces."""
     demo_human, demo_artistic = facecore.demo_faces()
-    return (facecore.load_face(human) if human else demo_human, facecore.load_face(artistic) if artistic else demo_artistic)
+    faces, sources = {}, {}
+    for role, path, demo in (("human", human, demo_human), ("artistic", artistic, demo_artistic)):
+        if path is None:
+            faces[role], sources[role] = demo, None
+            continue
+        face = facecore.load_face(path)
+        faces[role] = _prepared_face(face, path, model, None, None)
+        landmarks = None if faces[role] is face else sidecar_landmarks(path)
+        sources[role] = FaceSource(Path(path), landmarks)
+    return faces["human"], faces["artistic"], sources
+
+
+def _grab(window: QtWidgets.QWidget) -> np.ndarray:
+    image = window.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    pixels = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
+    return pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
 
 
 def screenshot(path, human: str | None = None, artistic: str | None = None, threshold: float = 0.5,
@@ -342,19 +627,17 @@ def screenshot(path, human: str | None = None, artistic: str | None = None, thre
 
     facecore.blend.check_threshold(threshold)
     facecore.meshio.check_output_path(Path(path).with_suffix(".obj"))
-    human_face, artistic_face = _faces(human, artistic)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
-    window = EmbodyWindow(model, human_face, artistic_face, threshold)
+    human_face, artistic_face, sources = _faces(human, artistic, model)
+    window = EmbodyWindow(model, human_face, artistic_face, threshold, sources=sources)
     try:
         window.show()
         for _ in range(10):
             app.processEvents()
         for view in window.views:
             view.render()
-        image = window.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
-        pixels = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
-        rgb = pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
+        rgb = _grab(window)
     finally:
         window.close()
     return save_png(rgb, path)
@@ -363,8 +646,9 @@ def screenshot(path, human: str | None = None, artistic: str | None = None, thre
 def run(human: str | None = None, artistic: str | None = None, threshold: float = 0.5) -> int:
     """Open the window (on the demo faces for what is not given) and run until it closes."""
     facecore.blend.check_threshold(threshold)
-    human_face, artistic_face = _faces(human, artistic)
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    window = EmbodyWindow(_model_with_progress(app), human_face, artistic_face, threshold)
+    model = _model_with_progress(app)
+    human_face, artistic_face, sources = _faces(human, artistic, model)
+    window = EmbodyWindow(model, human_face, artistic_face, threshold, sources=sources)
     window.show()
     return app.exec()

@@ -48,3 +48,11 @@ class OutputError(EmbodyError):
 
 class ModelError(EmbodyError):
     """A face model (or its cache file) is invalid or does not match this version."""
+
+
+class CancelledError(EmbodyError):
+    """The user stopped a long operation (a registration, a model build) before it finished."""
+
+
+class SessionError(InputError):
+    """A saved session file is missing, corrupt or names inputs that cannot be found."""

@@ -9,14 +9,38 @@ from app.window import SLIDER_STEPS, EmbodyWindow  # noqa: E402
 
 
 @pytest.fixture
-def window(qtbot, model, demo):
+def settings(tmp_path):
+    from PySide6 import QtCore
+
+    return QtCore.QSettings(str(tmp_path / "settings.ini"), QtCore.QSettings.Format.IniFormat)
+
+
+@pytest.fixture
+def window(qtbot, model, demo, settings):
     human, artistic = demo
-    win = EmbodyWindow(model, human, artistic, threshold=0.5)
+    win = EmbodyWindow(model, human, artistic, threshold=0.5, settings=settings)
     qtbot.addWidget(win)
     win.show()
     qtbot.waitExposed(win)
     yield win
     win.close()
+    assert not win.busy
+
+
+@pytest.fixture(autouse=True)
+def no_plotters_left_behind():
+    """Every test closes what it opened: no live plotter, no visible window afterwards."""
+    from pyvista.plotting.plotter import _ALL_PLOTTERS
+    from PySide6 import QtWidgets
+
+    yield
+    assert not _ALL_PLOTTERS, f"plotters left open: {list(_ALL_PLOTTERS)}"
+    visible = [w for w in QtWidgets.QApplication.topLevelWidgets() if w.isVisible() and isinstance(w, EmbodyWindow)]
+    assert not visible
+
+
+def wait_loaded(window, qtbot, timeout=60_000):
+    qtbot.waitUntil(lambda: not window.busy, timeout=timeout)
 
 
 def test_window_has_three_viewports_and_a_slider(window):
@@ -80,7 +104,7 @@ def test_opening_a_corrupt_file_shows_an_error_and_keeps_the_face(window, tmp_pa
     assert np.array_equal(np.array(window.human_view.mesh.points), before)
 
 
-def test_open_and_export_through_the_dialog_code_paths(window, tmp_path, monkeypatch, demo, reference):
+def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, monkeypatch, demo, reference):
     import facecore
     from PySide6 import QtWidgets
 
@@ -90,6 +114,7 @@ def test_open_and_export_through_the_dialog_code_paths(window, tmp_path, monkeyp
     facecore.save_obj(other, tmp_path / "other.obj")
     monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "other.obj"), ""))
     assert window.open_face("human") is True
+    wait_loaded(window, qtbot)
     assert np.allclose(window.human_view.mesh.points, other.vertices, atol=1e-6)
     monkeypatch.setattr(QtWidgets.QFileDialog, "getSaveFileName", lambda *a, **k: (str(tmp_path / "out.obj"), ""))
     written = window.export_result()

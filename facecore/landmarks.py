@@ -1,0 +1,115 @@
+"""The 68 iBUG landmarks by name, their left/right mirror partners, and where the next one probably is.
+
+This is what a person placing landmarks by hand needs: a guided order (a few that fix the pose
+first), a name per point, and a suggestion for each next point — its mirror partner reflected
+across the face's plane of symmetry when that partner is placed, otherwise the reference
+landmark carried over by the similarity fitted to the points placed so far. The reference face
+is symmetric about its x = 0 plane, so that plane, carried over by the same similarity, is the
+input face's plane of symmetry.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from .reference import Reference
+from .registration import MIN_LANDMARKS, similarity
+
+MIN_FOR_SUGGESTIONS = 3
+
+_REGIONS = (
+    (range(0, 17), "jaw line"),
+    (range(17, 22), "right eyebrow"),
+    (range(22, 27), "left eyebrow"),
+    (range(27, 31), "nose bridge"),
+    (range(31, 36), "nose base"),
+    (range(36, 42), "right eye"),
+    (range(42, 48), "left eye"),
+    (range(48, 60), "outer lip"),
+    (range(60, 68), "inner lip"),
+)
+_SPECIAL = {
+    8: "chin",
+    30: "nose tip",
+    33: "below the nose",
+    36: "right eye, outer corner",
+    39: "right eye, inner corner",
+    42: "left eye, inner corner",
+    45: "left eye, outer corner",
+    48: "mouth, right corner",
+    54: "mouth, left corner",
+    51: "upper lip, top middle",
+    57: "lower lip, bottom middle",
+    27: "top of the nose bridge",
+}
+# "Right" and "left" are the person's own, as in the iBUG markup.
+MIRROR = {}
+for _a, _b in (
+    *((i, 16 - i) for i in range(8)),
+    *((17 + i, 26 - i) for i in range(5)),
+    (31, 35), (32, 34),
+    (36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46),
+    (48, 54), (49, 53), (50, 52), (59, 55), (58, 56),
+    (60, 64), (61, 63), (67, 65),
+):
+    MIRROR[_a], MIRROR[_b] = _b, _a
+
+# Eye corners, nose tip, mouth corners and chin first: eight points that fix pose and proportion
+# and are enough to register; the rest follow region by region and may be skipped.
+KEY_LANDMARKS = (36, 39, 42, 45, 30, 48, 54, 8)
+GUIDED_ORDER = KEY_LANDMARKS + tuple(i for i in range(68) if i not in KEY_LANDMARKS)
+
+
+def landmark_name(index: int) -> str:
+    """A human-readable name for iBUG-68 landmark ``index``."""
+    if index in _SPECIAL:
+        return _SPECIAL[index]
+    for indices, region in _REGIONS:
+        if index in indices:
+            return f"{region}, point {indices.index(index) + 1} of {len(indices)}"
+    raise ValueError(f"landmark index must be 0-67, got {index}")
+
+
+def suggest_landmark(
+    index: int,
+    placed: dict[int, np.ndarray],
+    reference: Reference,
+    mesh: trimesh.Trimesh,
+) -> np.ndarray | None:
+    """Where landmark ``index`` probably is on ``mesh``, given the landmarks placed so far.
+
+    Parameters
+    ----------
+    index : int
+        The iBUG-68 landmark wanted.
+    placed : dict of int to (3,) float64
+        Landmarks placed so far, in the mesh's coordinates.
+    reference : Reference
+    mesh : trimesh.Trimesh
+        The input mesh; the suggestion is snapped to its surface.
+
+    Returns
+    -------
+    (3,) float64 or None
+        ``None`` until at least three non-collinear landmarks are placed.
+    """
+    indices = np.array(sorted(placed))
+    if len(indices) < MIN_FOR_SUGGESTIONS:
+        return None
+    points = np.array([placed[i] for i in indices], np.float64)
+    anchors = reference.vertices[reference.landmarks[indices]]
+    centred = anchors - anchors.mean(0)
+    if np.linalg.svd(centred, compute_uv=False)[1] < 1e-6 * np.abs(centred).max():
+        return None
+    scale, rotation, translation = similarity(anchors, points)
+    partner = MIRROR.get(index)
+    if partner in placed:
+        # Reflect in reference coordinates, where the plane of symmetry is x = 0.
+        local = rotation.T @ (np.asarray(placed[partner]) - translation) / scale
+        local[0] = -local[0]
+        guess = scale * rotation @ local + translation
+    else:
+        guess = scale * rotation @ reference.vertices[reference.landmarks[index]] + translation
+    closest, _, _ = trimesh.proximity.closest_point(mesh, guess[None])
+    return closest[0]
