@@ -55,9 +55,12 @@ for _a, _b in (
 ):
     MIRROR[_a], MIRROR[_b] = _b, _a
 
+MIDLINE = (8, 27, 28, 29, 30, 33, 51, 57, 62, 66)
+
 # Eye corners, nose tip, mouth corners and chin first: eight points that fix pose and proportion
-# and are enough to register; the rest follow region by region and may be skipped.
-KEY_LANDMARKS = (36, 39, 42, 45, 30, 48, 54, 8)
+# and are enough to register, ordered so that the plane of symmetry is known (the outer eye corners,
+# then the nose tip and chin) before the points that have a mirror partner are suggested.
+KEY_LANDMARKS = (36, 45, 30, 8, 39, 42, 48, 54)
 GUIDED_ORDER = KEY_LANDMARKS + tuple(i for i in range(68) if i not in KEY_LANDMARKS)
 
 
@@ -69,6 +72,19 @@ def landmark_name(index: int) -> str:
         if index in indices:
             return f"{region}, point {indices.index(index) + 1} of {len(indices)}"
     raise ValueError(f"landmark index must be 0-67, got {index}")
+
+
+def _symmetry_normal(placed: dict[int, np.ndarray], fallback: np.ndarray) -> np.ndarray:
+    """The unit normal of the plane of symmetry, from the left/right pairs placed (else ``fallback``)."""
+    pairs = [np.asarray(placed[a]) - np.asarray(placed[b]) for a, b in MIRROR.items() if a < b and b in placed
+             and a in placed]
+    if not pairs:
+        return fallback
+    across = np.array(pairs)
+    across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-300)
+    across *= np.where(across @ fallback < 0, -1.0, 1.0)[:, None]
+    normal = across.mean(axis=0)
+    return normal / max(np.linalg.norm(normal), 1e-300)
 
 
 def suggest_landmark(
@@ -105,10 +121,13 @@ def suggest_landmark(
     scale, rotation, translation = similarity(anchors, points)
     partner = MIRROR.get(index)
     if partner in placed:
-        # Reflect in reference coordinates, where the plane of symmetry is x = 0.
-        local = rotation.T @ (np.asarray(placed[partner]) - translation) / scale
-        local[0] = -local[0]
-        guess = scale * rotation @ local + translation
+        # The plane comes from the pairs and the midline points placed where there are any: an
+        # artistic face's proportions (a snout, huge eyes) tilt and shift the similarity fit.
+        normal = _symmetry_normal(placed, rotation[:, 0])
+        midline = [placed[i] for i in MIDLINE if i in placed]
+        centre = np.mean(midline, axis=0) if midline else translation
+        point = np.asarray(placed[partner], np.float64)
+        guess = point - 2.0 * ((point - centre) @ normal) * normal
     else:
         guess = scale * rotation @ reference.vertices[reference.landmarks[index]] + translation
     closest, _, _ = trimesh.proximity.closest_point(mesh, guess[None])

@@ -132,3 +132,117 @@ def test_mode_switch_changes_the_result(window, qtbot):
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.blend.mode == "linear"
     assert np.abs(np.array(window.result_view.mesh.points) - engineered).max() > 0.01
+
+
+def test_save_session_then_reopen_gives_the_same_result(window, qtbot, tmp_path, model, demo, settings, reference):
+    import facecore
+    from facecore.dataset import held_out_human
+
+    other = facecore.Face(held_out_human(reference, 5), reference.faces, reference.uv, demo[0].texture, name="five")
+    facecore.save_obj(other, tmp_path / "five.obj")
+    assert window.open_face("human", str(tmp_path / "five.obj"))
+    wait_loaded(window, qtbot)
+    window.mode_box.setCurrentIndex(2)
+    window.slider.setValue(321)
+    qtbot.waitUntil(lambda: window._pending is None)
+    expected = np.array(window.result_view.mesh.points)
+    saved = window.save_session(str(tmp_path / "work.embody.json"))
+    assert saved.exists()
+
+    human, artistic = demo
+    fresh = EmbodyWindow(model, human, artistic, threshold=0.9, settings=settings)
+    qtbot.addWidget(fresh)
+    fresh.show()
+    try:
+        assert fresh.open_session(str(saved))
+        wait_loaded(fresh, qtbot)
+        assert fresh.threshold == pytest.approx(0.321)
+        assert fresh.mode == "transfer" and fresh.mode_box.currentData() == "transfer"
+        assert np.allclose(np.array(fresh.human_view.mesh.points), other.vertices, atol=1e-5)
+        assert np.allclose(np.array(fresh.result_view.mesh.points), expected, atol=1e-6)
+    finally:
+        fresh.close()
+
+
+def test_a_corrupt_session_shows_an_error_and_changes_nothing(window, tmp_path, monkeypatch):
+    from PySide6 import QtWidgets
+
+    shown = []
+    monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
+    (tmp_path / "bad.embody.json").write_text('{"embody_session": 1, "threshold": 7}')
+    before = np.array(window.result_view.mesh.points)
+    assert window.open_session(str(tmp_path / "bad.embody.json")) is False
+    assert shown and "bad.embody.json" in shown[0] and "threshold" in shown[0]
+    assert np.array_equal(np.array(window.result_view.mesh.points), before)
+
+
+def test_undo_and_redo_slider_and_mode_changes(window, qtbot):
+    start = np.array(window.result_view.mesh.points)
+    window.slider.setValue(100)
+    window.mode_box.setCurrentIndex(1)
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert window.undo_stack.count() == 2
+    window.undo_stack.undo()
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert window.mode == "ie" and window.threshold == pytest.approx(0.1)
+    window.undo_stack.undo()
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert window.threshold == pytest.approx(0.5)
+    assert np.allclose(np.array(window.result_view.mesh.points), start, atol=1e-9)
+    window.undo_stack.redo()
+    window.undo_stack.redo()
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert window.mode == "linear" and window.threshold == pytest.approx(0.1)
+
+
+def test_a_whole_drag_is_one_undo_step(window, qtbot):
+    window.slider.setSliderDown(True)
+    for value in (480, 400, 300, 200):
+        window.slider.setValue(value)
+    window.slider.setSliderDown(False)
+    window.slider.sliderReleased.emit()
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert window.undo_stack.count() == 1
+    window.undo_stack.undo()
+    assert window.threshold == pytest.approx(0.5)
+
+
+def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(window, qtbot, tmp_path, demo, reference):
+    import facecore
+    from facecore.dataset import held_out_human
+    from PySide6 import QtCore, QtGui
+
+    other = facecore.Face(held_out_human(reference, 7), reference.faces, reference.uv, demo[0].texture)
+    facecore.save_obj(other, tmp_path / "seven.obj")
+    mime = QtCore.QMimeData()
+    mime.setUrls([QtCore.QUrl.fromLocalFile(str(tmp_path / "seven.obj"))])
+    position = QtCore.QPointF(50, 50)
+    drop = QtGui.QDropEvent(position, QtCore.Qt.DropAction.CopyAction, mime, QtCore.Qt.MouseButton.NoButton,
+                            QtCore.Qt.KeyboardModifier.NoModifier)
+    window.human_view.dropEvent(drop)
+    wait_loaded(window, qtbot)
+    assert np.allclose(np.array(window.human_view.mesh.points), other.vertices, atol=1e-6)
+    assert window.recent_files()[0] == ("human", str((tmp_path / "seven.obj").resolve()))
+    assert window.recent_menu.actions()[0].text().startswith("seven.obj")
+
+
+def test_an_own_topology_face_registers_in_the_background(window, qtbot):
+    from facecore.demo import demo_mesh_path
+
+    assert window.open_face("artistic", str(demo_mesh_path("goblin")))
+    assert window.busy
+    wait_loaded(window, qtbot, timeout=120_000)
+    assert window.blend.own_mesh is not None
+    assert len(window.result_view.mesh.points) == len(window.artistic.source.vertices)
+    assert window.sources["artistic"].landmarks is not None
+
+
+def test_cancelling_a_registration_keeps_what_was_loaded(window, qtbot):
+    from facecore.demo import demo_mesh_path
+
+    before = np.array(window.artistic_view.mesh.points)
+    assert window.open_face("artistic", str(demo_mesh_path("alien")))
+    window.cancel_loading()
+    wait_loaded(window, qtbot, timeout=120_000)
+    assert np.array_equal(np.array(window.artistic_view.mesh.points), before)
+    assert "cancelled" in window.statusBar().currentMessage()
