@@ -128,6 +128,13 @@ def _command_blend(args) -> int:
 
 
 def _command_bench(args) -> int:
+    if args.window:
+        _require_display("embody bench --window")
+        from app.latency import format_window_report, window_benchmark
+
+        report = window_benchmark(args.model, rounds=args.rounds)
+        print(json.dumps(report, indent=2) if args.json else format_window_report(report))
+        return 0
     from facecore.bench import format_report, run_benchmark
 
     model = _load_model(args)
@@ -228,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--build-faces", type=int, nargs="*", default=[100, DEFAULT_FACES], help="dataset sizes whose build is timed"
     )
     bench.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    bench.add_argument("--window", action="store_true",
+                       help="time the window instead: slider event to rendered result, and opening (needs a display)")
     bench.set_defaults(run=_command_bench)
 
     reg = commands.add_parser("register", help="register a face mesh of any topology to the reference")

@@ -117,9 +117,41 @@ def pad_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return image[rows, cols]
 
 
+@numba.njit(cache=True, fastmath=True)
+def _rgb_bytes_to_hsv(rgb, out):
+    scale = np.float32(1.0 / 255.0)
+    for i in range(rgb.shape[0]):
+        r, g, b = np.float32(rgb[i, 0]) * scale, np.float32(rgb[i, 1]) * scale, np.float32(rgb[i, 2]) * scale
+        high = max(r, g, b)
+        delta = high - min(r, g, b)
+        hue = np.float32(0.0)
+        if delta > 0:
+            if high == r:
+                hue = (g - b) / delta
+            elif high == g:
+                hue = np.float32(2.0) + (b - r) / delta
+            else:
+                hue = np.float32(4.0) + (r - g) / delta
+            hue = hue / np.float32(6.0)
+            if hue < 0:
+                hue += np.float32(1.0)
+        out[i, 0] = hue
+        out[i, 1] = delta / high if delta > 0 else np.float32(0.0)
+        out[i, 2] = high
+    return out
+
+
 def to_hsv(rgb: np.ndarray) -> np.ndarray:
-    """sRGB uint8 (..., 3) to HSV float32 in [0, 1] (scikit-image's convention)."""
-    return rgb2hsv(np.asarray(rgb)).astype(np.float32)
+    """sRGB uint8 (..., 3) to HSV float32 in [0, 1], in scikit-image's convention (``rgb2hsv``).
+
+    A one-pass kernel: ``rgb2hsv`` works in float64 through several temporaries and takes about
+    0.35 s per 1024² texture, which is most of the time opening a face.
+    """
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8:
+        return rgb2hsv(rgb).astype(np.float32)
+    flat = np.ascontiguousarray(rgb[..., :3]).reshape(-1, 3)
+    return _rgb_bytes_to_hsv(flat, np.empty(flat.shape, np.float32)).reshape(rgb.shape[:-1] + (3,))
 
 
 def to_rgb(hsv: np.ndarray) -> np.ndarray:

@@ -1,0 +1,146 @@
+"""How long the window takes: slider event to rendered result, split by stage, and opening.
+
+A drag is simulated by setting the slider as Qt would while the user drags (the slider held
+down, one step at a time) and letting the event loop run until the result is on screen: the
+coalescing timer fires, the core solves, the arrays are written (upload), VTK renders, and Qt
+paints the label and status bar. Opening is timed in a fresh process, from its start until the
+window has been shown and rendered, with the model already cached.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+from PySide6 import QtWidgets
+
+import facecore
+
+from .window import SLIDER_STEPS, EmbodyWindow
+
+STAGES = ("core", "upload", "render", "paint", "total")
+OPENED = "window-open-seconds"
+
+
+def _stats(values) -> dict[str, float]:
+    values = np.asarray(values) * 1e3
+    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90))}
+
+
+def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10) -> dict[str, dict[str, float]]:
+    """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag."""
+    app = QtWidgets.QApplication.instance()
+    samples = {stage: [] for stage in STAGES}
+    start = window.slider.value()
+    window.slider.setSliderDown(True)
+    try:
+        for number in range(steps):
+            value = (start + (number + 1) * step) % (SLIDER_STEPS + 1)
+            began = time.perf_counter()
+            window.slider.setValue(value)
+            while window._pending is not None:
+                app.processEvents()
+            shown = time.perf_counter()
+            app.processEvents()
+            ended = time.perf_counter()
+            update = window.last_update
+            for stage in ("core", "upload", "render"):
+                samples[stage].append(update[stage])
+            samples["paint"].append(ended - shown)
+            samples["total"].append(ended - began)
+    finally:
+        window.slider.setSliderDown(False)
+    return {stage: _stats(values) for stage, values in samples.items()}
+
+
+def open_and_report(model_path: str | None = None) -> None:
+    """Open the window on the demo faces, render it once, print the seconds since process start, close."""
+    from .window import _model_with_progress
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
+    human, artistic = facecore.demo_faces()
+    window = EmbodyWindow(model, human, artistic, 0.5)
+    window.show()
+    app.processEvents()
+    for view in window.views:
+        view.render()
+    app.processEvents()
+    print(f"{OPENED} {time.time() - _process_start():.3f}", flush=True)
+    window.close()
+
+
+def _process_start() -> float:
+    """This process's start time (seconds since the epoch), from /proc on Linux."""
+    import os
+
+    ticks = os.sysconf("SC_CLK_TCK")
+    with open("/proc/self/stat") as stream:
+        start_ticks = int(stream.read().rsplit(")", 1)[1].split()[19])
+    with open("/proc/stat") as stream:
+        boot = next(float(line.split()[1]) for line in stream if line.startswith("btime"))
+    return boot + start_ticks / ticks
+
+
+def open_seconds(model_path: str | None = None, runs: int = 3) -> dict[str, float]:
+    """Median and worst seconds from process start to a shown, rendered window, over ``runs`` processes."""
+    code = f"from app.latency import open_and_report; open_and_report({model_path!r})"
+    times = []
+    for _ in range(runs):
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+        line = next((line for line in result.stdout.splitlines() if line.startswith(OPENED)), None)
+        if result.returncode != 0 or line is None:
+            raise facecore.EmbodyError(f"the window did not open: {result.stderr.strip().splitlines()[-1:]}")
+        times.append(float(line.split()[1]))
+    return {"median_s": float(np.median(times)), "max_s": float(np.max(times)), "runs": runs}
+
+
+def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: str | None = "goblin") -> dict:
+    """Drag latency on the demo pair (and on an own-topology demo face), plus the opening time."""
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    model = facecore.load_model(model_path) if model_path else facecore.load_model()
+    human, artistic = facecore.demo_faces()
+    report = {"display": {"platform": app.platformName()}, "rounds": []}
+    window = EmbodyWindow(model, human, artistic, 0.5)
+    window.resize(1500, 680)
+    window.show()
+    try:
+        app.processEvents()
+        report["display"]["result_viewport_px"] = [window.result_view.width(), window.result_view.height()]
+        report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
+        for _ in range(rounds):
+            report["rounds"].append(drag_latency(window))
+        if own_mesh:
+            path = str(facecore.demo.demo_mesh_path(own_mesh))
+            window.open_face("artistic", path)
+            while window.busy:
+                app.processEvents()
+                time.sleep(0.01)
+            report["own_mesh"] = {"name": own_mesh, "vertices": int(len(window.result_view.mesh.points)),
+                                  "rounds": [drag_latency(window) for _ in range(rounds)]}
+    finally:
+        window.close()
+    report["open"] = open_seconds(model_path)
+    return report
+
+
+def format_window_report(report: dict) -> str:
+    """The window benchmark as a few readable lines."""
+    lines = [f"display {report['display']}"]
+
+    def rows(title, rounds):
+        lines.append(title)
+        for stage in STAGES:
+            cells = "  ".join(f"{r[stage]['median_ms']:6.1f} / {r[stage]['p90_ms']:6.1f}" for r in rounds)
+            lines.append(f"  {stage:7s} median / p90 ms per round: {cells}")
+
+    rows("slider event to rendered result, demo pair (reference topology, 1024² texture)", report["rounds"])
+    if "own_mesh" in report:
+        own = report["own_mesh"]
+        rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices)", own["rounds"])
+    opened = report["open"]
+    lines.append(f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "
+                 f"max {opened['max_s']:.2f} s over {opened['runs']} runs")
+    return "\n".join(lines)
