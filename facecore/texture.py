@@ -161,9 +161,9 @@ def to_rgb(hsv: np.ndarray) -> np.ndarray:
 
 def hue_coefficients(hue: np.ndarray) -> np.ndarray:
     """k_c(H) for R, G, B: (..., 3) float32, with each channel = V · (1 − S · k_c)."""
-    sector = np.asarray(hue, np.float64)[..., None] * 6.0
-    m = np.mod(np.array([5.0, 3.0, 1.0]) + sector, 6.0)
-    return np.clip(np.minimum(m, 4.0 - m), 0.0, 1.0).astype(np.float32)
+    sector = np.asarray(hue, np.float32)[..., None] * np.float32(6.0)
+    m = np.mod(np.array([5.0, 3.0, 1.0], np.float32) + sector, np.float32(6.0))
+    return np.clip(np.minimum(m, np.float32(4.0) - m), np.float32(0.0), np.float32(1.0))
 
 
 def blend_hue(artistic: np.ndarray, human: np.ndarray, amount: float) -> np.ndarray:
