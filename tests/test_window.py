@@ -246,3 +246,49 @@ def test_cancelling_a_registration_keeps_what_was_loaded(window, qtbot):
     wait_loaded(window, qtbot, timeout=120_000)
     assert np.array_equal(np.array(window.artistic_view.mesh.points), before)
     assert "cancelled" in window.statusBar().currentMessage()
+
+
+SESSION_SCRIPT = """
+import sys
+from PySide6 import QtWidgets
+import facecore
+from app.window import EmbodyWindow
+
+app = QtWidgets.QApplication(sys.argv[:1])
+model = facecore.load_model(sys.argv[1])
+human, artistic = facecore.demo_faces()
+window = EmbodyWindow(model, human, artistic, 0.5)
+window.show()
+for value in range(500, 0, -50):
+    window.slider.setValue(value)
+    app.processEvents()
+window.open_face("human", sys.argv[3])
+while window.busy:
+    app.processEvents()
+window.slider.setValue(200)
+app.processEvents()
+window.export_result(sys.argv[2])
+window.close()
+print("closed cleanly")
+"""
+
+
+def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tmp_path, reference, demo):
+    import subprocess
+    import sys
+
+    import facecore
+    from facecore.dataset import held_out_human
+
+    other = facecore.Face(held_out_human(reference, 11), reference.faces, reference.uv, demo[0].texture)
+    facecore.save_obj(other, tmp_path / "other.obj")
+    for run in range(5):
+        target = tmp_path / f"run{run}.obj"
+        result = subprocess.run([sys.executable, "-c", SESSION_SCRIPT, str(model_file), str(target),
+                                 str(tmp_path / "other.obj")],
+                                capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, f"run {run}: exit {result.returncode}\n{result.stderr[-2000:]}"
+        assert "closed cleanly" in result.stdout
+        assert target.with_suffix(".png").exists()
+    expected = facecore.IdentityBlend(model, other, demo[1]).vertices_at(0.2)
+    assert np.allclose(facecore.load_face(target).vertices, expected, atol=1e-5)
