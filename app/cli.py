@@ -163,6 +163,57 @@ def _command_dataset_sheet(args) -> int:
     return 0
 
 
+def _command_evaluate(args) -> int:
+    import importlib.resources
+    import shlex
+    import time
+
+    import facecore
+    from facecore import evaluate
+    from facecore.demo import DEMO_MESHES, demo_mesh_path
+
+    started = time.perf_counter()
+    evaluate.check_counts(args.humans, args.texture_humans, args.questionnaires)
+    thresholds = evaluate.check_thresholds(args.thresholds)
+    loaded = {path: facecore.load_face(path) for path in args.artistic or ()}
+    for path, face in loaded.items():
+        if not facecore.reference.is_reference_topology(face.vertices, face.faces):
+            facecore.registration.sidecar_landmarks(path)
+    evaluate.check_report_folder(args.output)
+    model = _load_model(args)
+    if args.artistic:
+        styles = [_registered(path, model, face=face)[0] for path, face in loaded.items()]
+    else:
+        styles = [facecore.demo_faces()[1]]
+        for name in DEMO_MESHES:
+            if name != "human":
+                with importlib.resources.as_file(demo_mesh_path(name)) as file:
+                    styles.append(_registered(file, model)[0])
+    humans = evaluate.held_out_humans(model, args.humans, args.texture_humans)
+    bar = _ProgressBar("evaluating")
+    try:
+        result = evaluate.evaluate(model, humans, styles, thresholds=thresholds, questionnaires=args.questionnaires,
+                                   seed=args.seed, progress=bar)
+    finally:
+        bar.close()
+    equal = evaluate.equal_retention(result)
+    command = "embody " + shlex.join(args.argv)
+    paths = evaluate.write_report(result, args.output, equal, command=command)
+    rates = result.recognition_rate()
+    print(f"{len(humans)} humans x {len(styles)} styles, {args.questionnaires} questionnaires; "
+          f"recognition (mean +/- std) at equal geometric style retention:")
+    print("  distance  " + "".join(f"{evaluate.METHOD_LABELS[m]:>24s}" for m in result.methods))
+    for i, level in enumerate(equal.levels):
+        cells = "".join(f"{100 * equal.recognition[m, :, i].mean():14.1f} +/- {100 * equal.recognition[m, :, i].std():4.1f} %"
+                        for m in range(len(result.methods)))
+        print(f"  {100 * level:6.2f} %  {cells}")
+    at_zero = "".join(f"{evaluate.METHOD_LABELS[m]} {100 * rates[i, :, 0].mean():.1f} %, " for i, m in enumerate(result.methods))
+    print(f"  at t={result.thresholds[0]:g}: {at_zero.rstrip(', ')}")
+    print(f"wrote {', '.join(str(p) for p in paths)} in {time.perf_counter() - started:.0f} s "
+          f"(measurement {result.seconds:.0f} s)")
+    return 0
+
+
 def _require_display(what: str) -> None:
     """A window needs a display: say so in one line instead of letting Qt abort the process."""
     import os
@@ -192,6 +243,7 @@ def _command_app(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from facecore.blend import MODES
+    from facecore.evaluate import DEFAULT_HUMANS, DEFAULT_QUESTIONNAIRES, DEFAULT_TEXTURE_HUMANS, DEFAULT_THRESHOLDS
     from facecore.model import DEFAULT_FACES
 
     parser = argparse.ArgumentParser(
@@ -242,6 +294,23 @@ def build_parser() -> argparse.ArgumentParser:
     sheet.add_argument("--resolution", type=int, default=512, help="texture size of the sheet's skins")
     sheet.set_defaults(run=_command_dataset_sheet)
 
+    evaluation = commands.add_parser("evaluate", help="measure identity against style retention for the three methods")
+    evaluation.add_argument("--humans", type=int, default=DEFAULT_HUMANS, metavar="N",
+                            help=f"held-out humans (default {DEFAULT_HUMANS})")
+    evaluation.add_argument("--artistic", nargs="+", metavar="MESH",
+                            help="artistic faces (default: the demo cartoon, and the demo cartoon, goblin and alien meshes registered)")
+    evaluation.add_argument("-t", "--thresholds", type=float, nargs="+", default=list(DEFAULT_THRESHOLDS), metavar="T",
+                            help="the sweep of t (default: " + " ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS) + ")")
+    evaluation.add_argument("--texture-humans", type=int, default=DEFAULT_TEXTURE_HUMANS, metavar="K",
+                            help=f"humans whose texture retention is measured too (default {DEFAULT_TEXTURE_HUMANS})")
+    evaluation.add_argument("--questionnaires", type=int, default=DEFAULT_QUESTIONNAIRES, metavar="Q",
+                            help=f"questionnaires for the recognition rate's mean and spread (default {DEFAULT_QUESTIONNAIRES})")
+    evaluation.add_argument("--seed", type=int, default=0, help="seed of the questionnaires (default 0)")
+    evaluation.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    evaluation.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                            help="report folder (evaluation.json, .csv, .png)")
+    evaluation.set_defaults(run=_command_evaluate)
+
     shot = commands.add_parser("screenshot", help="render the window to a PNG")
     shot.add_argument("-o", "--output", required=True, metavar="WINDOW.png")
     shot.add_argument("--human", metavar="MESH")
@@ -265,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command is None:
         args = parser.parse_args(["app", *(argv or [])])
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return args.run(args)
     except EmbodyError as error:
