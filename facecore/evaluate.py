@@ -73,6 +73,7 @@ REPORT_NAMES = ("evaluation.json", "evaluation.csv", "evaluation.png")
 METHOD_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
 TIE_TOLERANCE = 1e-12
 LABELLED_THRESHOLDS = (0.0, 0.1, 0.3, 0.6)
+LABEL_OFFSETS = {"ie": (5, -11), "linear": (4, -11), "transfer": (-16, 5)}
 
 Progress = Callable[[float, str], None]
 
@@ -732,8 +733,8 @@ def plot(evaluation: Evaluation, equal: EqualRetention) -> bytes:
             ax.plot(x, mean, "o-", color=colours[method], markersize=3.5, label=METHOD_LABELS[method])
             for k, t in enumerate(evaluation.thresholds):
                 if t in LABELLED_THRESHOLDS:
-                    ax.annotate(f"t={t:g}", (x[k], mean[k]), textcoords="offset points", xytext=(4, -10),
-                                fontsize=7, color=colours[method])
+                    ax.annotate(f"t={t:g}", (x[k], mean[k]), textcoords="offset points",
+                                xytext=LABEL_OFFSETS[method], fontsize=7, color=colours[method])
         ax.axhline(100 / CANDIDATES, color="0.4", linestyle=":", linewidth=1, label="chance (1 in 3)")
         for method, rate in PAPER_RATES.items():
             ax.axhline(100 * rate, color=colours[method], linestyle="--", linewidth=0.8, alpha=0.7,
