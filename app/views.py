@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pyvista as pv
 import scipy.sparse as sp
-import vtk
 from pyvistaqt import QtInteractor
 from PySide6 import QtCore
-from vtk.util.numpy_support import numpy_to_vtk
+from vtkmodules.util.numpy_support import numpy_to_vtk
+from vtkmodules.vtkCommonDataModel import vtkImageData
+from vtkmodules.vtkRenderingCore import vtkCellPicker, vtkCoordinate, vtkTexture
 
 import facecore
 
@@ -110,15 +111,15 @@ class FaceView(QtInteractor):
         actor.prop.interpolation = "gouraud"  # with our own normals, updated in place
         self.add_text(self.title, font_size=10, color="white", name="title")
 
-    def _owned_texture(self, image: np.ndarray) -> vtk.vtkTexture:
+    def _owned_texture(self, image: np.ndarray) -> vtkTexture:
         """A VTK texture reading a buffer of ours (bottom-up rows, as VTK wants), so an update is a copy."""
         height, width = image.shape[:2]
         self.texture_buffer = np.ascontiguousarray(image[::-1, :, :3])
         self._texture_array = numpy_to_vtk(self.texture_buffer.reshape(-1, 3), deep=0)
-        self._texture_image = vtk.vtkImageData()
+        self._texture_image = vtkImageData()
         self._texture_image.SetDimensions(width, height, 1)
         self._texture_image.GetPointData().SetScalars(self._texture_array)
-        texture = vtk.vtkTexture()
+        texture = vtkTexture()
         texture.SetInputData(self._texture_image)
         texture.InterpolateOn()
         return texture
@@ -141,7 +142,7 @@ class FaceView(QtInteractor):
 
     def pick_surface(self, x: int, y: int) -> np.ndarray | None:
         """The surface point of the shown mesh under display position (x, y) (VTK's bottom-up pixels)."""
-        picker = vtk.vtkCellPicker()
+        picker = vtkCellPicker()
         picker.SetTolerance(0.0005)
         if not picker.Pick(x, y, 0, self.renderer) or picker.GetCellId() < 0:
             return None
@@ -149,7 +150,7 @@ class FaceView(QtInteractor):
 
     def display_position(self, point: np.ndarray) -> tuple[float, float]:
         """Where a world point appears, in VTK display pixels (origin bottom-left)."""
-        coordinate = vtk.vtkCoordinate()
+        coordinate = vtkCoordinate()
         coordinate.SetCoordinateSystemToWorld()
         coordinate.SetValue(*map(float, point))
         x, y = coordinate.GetComputedDoubleDisplayValue(self.renderer)

@@ -15,12 +15,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PySide6 import QtCore, QtGui, QtWidgets
 
-import facecore
-from facecore.errors import CancelledError
-from facecore.reference import is_reference_topology
-from facecore.registration import sidecar_landmarks, sidecar_path
+# Everything big is imported before Qt on purpose: once PySide6 is loaded it reads the source of
+# every module imported after it (its __feature__ check), which cost about a second at start.
+import facecore  # isort: skip
+import pyvista  # noqa: F401  isort: skip
+from facecore.errors import CancelledError  # isort: skip
+from facecore.reference import is_reference_topology  # isort: skip
+from facecore.registration import sidecar_landmarks, sidecar_path  # isort: skip
+from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
 from .picker import LandmarkPicker
 from .session import SESSION_FILTER, FaceSource, Session, read_session, write_session
