@@ -29,9 +29,15 @@ def _stats(values) -> dict[str, float]:
     return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90))}
 
 
-def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10) -> dict[str, dict[str, float]]:
-    """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag."""
+def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10, preview: bool = False
+                 ) -> dict[str, dict[str, float]]:
+    """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag.
+
+    With ``preview`` the window shows the geometry only while the slider is held (its default);
+    without, every step is the full result (geometry and the 1024² texture).
+    """
     app = QtWidgets.QApplication.instance()
+    window.drag_preview = preview
     samples = {stage: [] for stage in STAGES}
     start = window.slider.value()
     window.slider.setSliderDown(True)
@@ -52,6 +58,7 @@ def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10) -> dict[
             samples["total"].append(ended - began)
     finally:
         window.slider.setSliderDown(False)
+        window.drag_preview = True
     return {stage: _stats(values) for stage, values in samples.items()}
 
 
@@ -110,8 +117,10 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
         app.processEvents()
         report["display"]["result_viewport_px"] = [window.result_view.width(), window.result_view.height()]
         report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
+        report["preview_rounds"] = []
         for _ in range(rounds):
             report["rounds"].append(drag_latency(window))
+            report["preview_rounds"].append(drag_latency(window, preview=True))
         if own_mesh:
             path = str(facecore.demo.demo_mesh_path(own_mesh))
             window.open_face("artistic", path)
@@ -119,7 +128,8 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
                 app.processEvents()
                 time.sleep(0.01)
             report["own_mesh"] = {"name": own_mesh, "vertices": int(len(window.result_view.mesh.points)),
-                                  "rounds": [drag_latency(window) for _ in range(rounds)]}
+                                  "rounds": [drag_latency(window) for _ in range(rounds)],
+                                  "preview_rounds": [drag_latency(window, preview=True) for _ in range(rounds)]}
     finally:
         window.close()
     report["open"] = open_seconds(model_path)
@@ -136,10 +146,13 @@ def format_window_report(report: dict) -> str:
             cells = "  ".join(f"{r[stage]['median_ms']:6.1f} / {r[stage]['p90_ms']:6.1f}" for r in rounds)
             lines.append(f"  {stage:7s} median / p90 ms per round: {cells}")
 
-    rows("slider event to rendered result, demo pair (reference topology, 1024² texture)", report["rounds"])
+    rows("slider event to rendered result, demo pair (reference topology, 1024² texture), full result",
+         report["rounds"])
+    rows("  same, geometry-only preview while the slider is held", report["preview_rounds"])
     if "own_mesh" in report:
         own = report["own_mesh"]
-        rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices)", own["rounds"])
+        rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices), full result", own["rounds"])
+        rows("  same, geometry-only preview while the slider is held", own["preview_rounds"])
     opened = report["open"]
     lines.append(f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "
                  f"max {opened['max_s']:.2f} s over {opened['runs']} runs")

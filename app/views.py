@@ -140,6 +140,18 @@ class FaceView(QtInteractor):
         self.render()
         self.timings = {"upload": written - started, "render": time.perf_counter() - written}
 
+    def update_texture(self, texture: np.ndarray) -> None:
+        """Write new texels into the owned texture buffer and re-render (the geometry stays)."""
+        if self.texture_buffer is None:
+            return
+        started = time.perf_counter()
+        np.copyto(self.texture_buffer, texture[::-1])
+        self._texture_array.Modified()
+        self._texture_image.Modified()
+        written = time.perf_counter()
+        self.render()
+        self.timings = {"upload": written - started, "render": time.perf_counter() - written}
+
     def pick_surface(self, x: int, y: int) -> np.ndarray | None:
         """The surface point of the shown mesh under display position (x, y) (VTK's bottom-up pixels)."""
         picker = vtkCellPicker()

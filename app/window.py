@@ -32,6 +32,7 @@ from .views import FaceView
 
 SLIDER_STEPS = 1000
 HUE_STEPS = 100
+SETTLE_MS = 120  # a drag that pauses this long shows the full result
 MODE_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
 MESH_FILTER = "Meshes (*.obj *.ply *.stl *.off *.glb *.gltf);;All files (*)"
 RECENT_LIMIT = 8
@@ -94,6 +95,8 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.picker: LandmarkPicker | None = None
         self.progress_dialog: QtWidgets.QProgressDialog | None = None
         self.last_update: dict[str, float] = {}
+        self.drag_preview = True
+        self._texture_stale = False
         self._restoring = False
         self._committed = {"threshold": threshold, "mode": "ie", "human_hue": 0.0}
 
@@ -126,8 +129,12 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self._coalesce.setSingleShot(True)
         self._coalesce.setInterval(0)
         self._coalesce.timeout.connect(self._apply_pending)
+        self._settle = QtCore.QTimer(self)
+        self._settle.setSingleShot(True)
+        self._settle.setInterval(SETTLE_MS)
+        self._settle.timeout.connect(self._finish_texture)
         self.slider.valueChanged.connect(self._on_slider)
-        self.slider.sliderReleased.connect(lambda: self._commit("threshold", self.threshold))
+        self.slider.sliderReleased.connect(self._on_release)
         self.slider.setValue(int(round(threshold * SLIDER_STEPS)))
         self.mode_box.currentIndexChanged.connect(self._on_mode)
         self.hue_slider.valueChanged.connect(self._on_hue)
@@ -251,24 +258,49 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         if not self._coalesce.isActive():
             self._coalesce.start()
 
+    def _texture_at(self, t: float):
+        return self.blend.own_texture_at(t) if self.blend.own_mesh is not None else self.blend.texture_at(t)
+
     def _apply_pending(self) -> None:
+        """Show the newest slider value; while dragging (with ``drag_preview``) the geometry only."""
         if self._pending is None:
             return
         t, self._pending = self._pending, None
         since = self._pending_since
+        preview = self.drag_preview and self.slider.isSliderDown()
         try:
             started = time.perf_counter()
             if self.blend.own_mesh is not None:
-                vertices, texture = self.blend.own_vertices_at(t), self.blend.own_texture_at(t)
+                vertices = self.blend.own_vertices_at(t)
             else:
-                vertices, texture = self.blend.vertices_at(t), self.blend.texture_at(t)
+                vertices = self.blend.vertices_at(t)
+            texture = None if preview else self._texture_at(t)
             solved = time.perf_counter()
             self.result_view.update_face(vertices, texture)
         except Exception as error:  # an exception escaping a Qt slot aborts the process
             self._error(error)
             return
-        self.last_update = {"waited": started - since, "core": solved - started, **self.result_view.timings}
+        self._texture_stale = preview
+        if preview:
+            self._settle.start()
+        self.last_update = {"waited": started - since, "core": solved - started, "preview": preview,
+                            **self.result_view.timings}
         self._show_status(t)
+
+    def _on_release(self) -> None:
+        self._commit("threshold", self.threshold)
+        self._finish_texture()
+
+    def _finish_texture(self) -> None:
+        """Bring the texture up to the slider after a drag's geometry-only preview."""
+        if not self._texture_stale or self._pending is not None:
+            return
+        try:
+            self.result_view.update_texture(self._texture_at(self.threshold))
+        except Exception as error:  # an exception escaping a Qt slot aborts the process
+            self._error(error)
+            return
+        self._texture_stale = False
 
     def _commit(self, control: str, value) -> None:
         """Record a finished change of a control as one undo step (a whole drag is one step)."""
@@ -574,6 +606,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
     def closeEvent(self, event) -> None:
         self._coalesce.stop()
+        self._settle.stop()
         if self.task is not None:
             self.task.requestInterruption()
             self.task.wait()

@@ -292,3 +292,26 @@ def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tm
         assert target.with_suffix(".png").exists()
     expected = facecore.IdentityBlend(model, other, demo[1]).vertices_at(0.2)
     assert np.allclose(facecore.load_face(target).vertices, expected, atol=1e-5)
+
+
+def test_a_drag_previews_the_geometry_and_the_release_brings_the_texture(window, qtbot):
+    texture_before = window.result_view.texture_buffer.copy()
+    window.slider.setSliderDown(True)
+    window.slider.setValue(50)
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert np.allclose(np.array(window.result_view.mesh.points), window.blend.vertices_at(0.05))
+    assert np.array_equal(window.result_view.texture_buffer, texture_before)
+    window.slider.setSliderDown(False)
+    window.slider.sliderReleased.emit()
+    assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.05))
+
+
+def test_a_drag_that_pauses_shows_the_full_result(window, qtbot):
+    window.slider.setSliderDown(True)
+    try:
+        window.slider.setValue(80)
+        qtbot.waitUntil(lambda: window._pending is None)
+        qtbot.waitUntil(lambda: not window._texture_stale, timeout=5000)
+        assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.08))
+    finally:
+        window.slider.setSliderDown(False)
