@@ -1,10 +1,21 @@
-"""Mesh I/O: validated faces in, atomic OBJ (+ MTL + PNG) out, all through trimesh."""
+"""Mesh I/O: validated faces in (through trimesh), atomic OBJ (+ MTL + PNG) out.
+
+The writer is vectorised rather than trimesh's: the OBJ's lines come from one ``%``-format of a
+whole array, and the lines that depend only on the topology and UVs (``vt`` and ``f``) are kept
+for the next face with the same ones, so a crowd of characters on one mesh formats only its
+vertices. The PNG is filter type 0 rows through zlib, whose level is the caller's choice; with
+the optional ``isal`` package (the ``fast`` extra) levels 0–3 go through ISA-L's deflate, which
+writes the same format about five times faster (docs/crowd.md).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
+import struct
 import tempfile
+import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -12,6 +23,12 @@ import numpy as np
 import trimesh
 
 from .errors import MeshFileError, NonFiniteError, OutputError
+
+try:
+    from isal import isal_zlib as _fast_zlib
+except ImportError:  # optional: zlib's own deflate does the same, only slower
+    _fast_zlib = None
+FAST_ZLIB_LEVELS = range(0, 4)
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 
@@ -127,20 +144,6 @@ def load_face(path: str | os.PathLike) -> Face:
     return Face(vertices, faces, uv, texture, colors, name=path.name)
 
 
-def _trimesh_of(face: Face) -> trimesh.Trimesh:
-    visual = None
-    if face.uv is not None and face.texture is not None:
-        from PIL import Image
-
-        material = trimesh.visual.material.SimpleMaterial(image=Image.fromarray(face.texture))
-        visual = trimesh.visual.TextureVisuals(uv=face.uv, material=material)
-    elif face.uv is not None:
-        visual = trimesh.visual.TextureVisuals(uv=face.uv)
-    elif face.vertex_colors is not None:
-        visual = trimesh.visual.ColorVisuals(vertex_colors=face.vertex_colors)
-    return trimesh.Trimesh(face.vertices, face.faces, visual=visual, process=False)
-
-
 def _umask() -> int:
     current = os.umask(0)
     os.umask(current)
@@ -186,7 +189,94 @@ def check_output_path(path: str | os.PathLike) -> Path:
     return path
 
 
-def save_obj(face: Face, path: str | os.PathLike) -> list[Path]:
+PNG_LEVEL = 6
+"""zlib level of an exported texture: Pillow's default (as trimesh's export had it)."""
+MATERIAL = "material_0"
+_TOPOLOGY_CACHE: dict[bytes, bytes] = {}
+_TOPOLOGY_CACHE_SIZE = 4
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def png_bytes(image: np.ndarray, level: int = PNG_LEVEL) -> bytes:
+    """An (H, W, 3) uint8 image as PNG bytes: 8-bit RGB, every row filter type 0, zlib ``level``.
+
+    Measured on the 1024² result textures (docs/crowd.md): unfiltered rows compress better than
+    Pillow's adaptive filters (the skin's fine noise defeats prediction), in less time.
+    """
+    image = np.ascontiguousarray(np.asarray(image, np.uint8)[..., :3])
+    height, width = image.shape[:2]
+    rows = np.zeros((height, 1 + 3 * width), np.uint8)
+    rows[:, 1:] = image.reshape(height, 3 * width)
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"".join(
+        [b"\x89PNG\r\n\x1a\n", _png_chunk(b"IHDR", header),
+         _png_chunk(b"IDAT", _deflate(rows.data, level)), _png_chunk(b"IEND", b"")]
+    )
+
+
+def _deflate(data, level: int) -> bytes:
+    if _fast_zlib is not None and level in FAST_ZLIB_LEVELS:
+        return _fast_zlib.compress(data, level)
+    return zlib.compress(data, level)
+
+
+def _rows(template: str, values: np.ndarray) -> str:
+    """One line of ``template`` per row of ``values``, formatted in a single ``%`` operation."""
+    return (template * len(values)) % tuple(values.ravel().tolist())
+
+
+def _topology_lines(faces: np.ndarray, uv: np.ndarray | None) -> bytes:
+    """The ``vt`` and ``f`` lines, cached by content: they are the same for every face of a mesh."""
+    faces = np.ascontiguousarray(faces, np.int64)
+    digest = hashlib.blake2b(faces.data, digest_size=16)
+    if uv is not None:
+        uv = np.ascontiguousarray(uv, np.float64)
+        digest.update(uv.data)
+    key = digest.digest() + bytes([uv is not None]) + struct.pack(">qq", len(faces), -1 if uv is None else len(uv))
+    text = _TOPOLOGY_CACHE.get(key)
+    if text is None:
+        one_based = faces + 1
+        if uv is None:
+            text = _rows("f %d %d %d\n", one_based).encode()
+        else:
+            text = (_rows("vt %.10f %.10f\n", uv) + _rows("f %d/%d %d/%d %d/%d\n", one_based.repeat(2, axis=1))).encode()
+        if len(_TOPOLOGY_CACHE) >= _TOPOLOGY_CACHE_SIZE:
+            _TOPOLOGY_CACHE.pop(next(iter(_TOPOLOGY_CACHE)))
+        _TOPOLOGY_CACHE[key] = text
+    return text
+
+
+def _obj_files(face: Face, path: Path, png_level: int) -> dict[Path, bytes]:
+    """Every file of a face's export, by path: the OBJ first, then the MTL and PNG when textured."""
+    stem = path.stem
+    header = f"# embody result: {face.name}\n" if face.name else "# embody result\n"
+    textured = face.uv is not None and face.texture is not None
+    lines = [header.encode()]
+    if textured:
+        lines.append(f"mtllib {stem}.mtl\nusemtl {MATERIAL}\n".encode())
+        lines.append(_rows("v %.10f %.10f %.10f\n", np.asarray(face.vertices, np.float64)).encode())
+    elif face.vertex_colors is not None:
+        colours = np.asarray(face.vertex_colors, np.float64)[:, :3] / 255.0
+        values = np.hstack([np.asarray(face.vertices, np.float64), colours])
+        lines.append(_rows("v %.10f %.10f %.10f %.10f %.10f %.10f\n", values).encode())
+    else:
+        lines.append(_rows("v %.10f %.10f %.10f\n", np.asarray(face.vertices, np.float64)).encode())
+    lines.append(_topology_lines(face.faces, face.uv if textured else None))
+    files = {path: b"".join(lines)}
+    if textured:
+        material = (
+            f"{header}\nnewmtl {MATERIAL}\nKa 0.40000000 0.40000000 0.40000000\nKd 0.40000000 0.40000000 0.40000000\n"
+            f"Ks 0.40000000 0.40000000 0.40000000\nNs 1.00000000\nmap_Kd {stem}.png"
+        )
+        files[path.with_suffix(".mtl")] = material.encode()
+        files[path.with_suffix(".png")] = png_bytes(face.texture, png_level)
+    return files
+
+
+def save_obj(face: Face, path: str | os.PathLike, *, png_level: int = PNG_LEVEL) -> list[Path]:
     """Write a face as OBJ, plus an MTL and a PNG beside it when it is textured.
 
     The files are written under temporary names in the target folder and renamed into place,
@@ -195,8 +285,12 @@ def save_obj(face: Face, path: str | os.PathLike) -> list[Path]:
     Parameters
     ----------
     face : Face
+        Written with its UVs, material and texture when it has a texture, else with its vertex
+        colours when it has them.
     path : str or path-like
         The ``.obj`` file to write; the MTL and PNG take its stem.
+    png_level : int
+        zlib level (0–9) of the PNG: 1 takes a fifth of 6's time for a quarter more bytes.
 
     Returns
     -------
@@ -210,27 +304,7 @@ def save_obj(face: Face, path: str | os.PathLike) -> list[Path]:
     """
     path = check_output_path(path)
     folder = path.parent
-    stem = path.stem
-    obj_text, extras = trimesh.exchange.obj.export_obj(
-        _trimesh_of(face),
-        include_normals=False,
-        include_texture=face.uv is not None and face.texture is not None,
-        mtl_name=f"{stem}.mtl",
-        return_texture=True,
-        header=f"embody result: {face.name}" if face.name else "embody result",
-        digits=10,
-    )
-    files = {path: obj_text.encode()}
-    for name, data in extras.items():
-        if name.endswith(".mtl"):
-            data = data.replace(b"material_0.png", f"{stem}.png".encode())
-            name = f"{stem}.mtl"
-        elif name.lower().endswith(".png"):
-            name = f"{stem}.png"
-        files[folder / name] = data
-    if path in files and extras:
-        files[path] = obj_text.replace("material_0.png", f"{stem}.png").encode()
-
+    files = _obj_files(face, path, png_level)
     mode = 0o666 & ~_umask()
     temporaries: list[tuple[Path, Path]] = []
     placed: list[Path] = []
@@ -250,4 +324,4 @@ def save_obj(face: Face, path: str | os.PathLike) -> list[Path]:
         for target in placed:
             target.unlink(missing_ok=True)
         raise OutputError(f"cannot write ({error.strerror or error})", path) from None
-    return [path] + [target for target in files if target != path]
+    return list(files)
