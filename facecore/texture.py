@@ -15,6 +15,7 @@ with n = 5, 3, 1 for R, G, B; k is computed once per artistic face (and human-hu
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 
 import numba
@@ -24,6 +25,13 @@ import scipy.sparse as sp
 from skimage.color import hsv2rgb, rgb2hsv
 
 from .solve import CholeskyFactor
+from .spaces import dot_rows
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # GNU OpenMP, numba's default choice here, is not fork-safe: numba terminates any child forked
+    # from a process that has run a parallel kernel, and the crowd forks its workers (crowd.py).
+    # "forksafe" takes TBB when installed, else the workqueue layer, measured as fast here.
+    numba.config.THREADING_LAYER = "forksafe"
 
 TEXTURE_SIZE = 1024
 FLAT_SKIN = np.array([222, 184, 160], np.uint8)
@@ -369,7 +377,7 @@ class TextureSpace:
     def project(self, tone: np.ndarray) -> np.ndarray:
         """Coefficients (K,) of a face's working-resolution tone (2, M)."""
         centred = (np.asarray(tone, np.float64) - self.average).astype(np.float32)
-        return np.einsum("kcm,cm->k", self.projectors, centred, dtype=np.float64)
+        return dot_rows(self.projectors.reshape(self.n_components, -1), centred.astype(np.float64).ravel())
 
     @functools.cached_property
     def domain(self) -> "GradientDomain":
