@@ -127,6 +127,54 @@ def _command_blend(args) -> int:
     return 0
 
 
+def _crowd_humans(value: str):
+    """``--humans``: a folder of meshes, or a count of held-out humans when it is not a folder."""
+    if not Path(value).is_dir():
+        try:
+            return int(value)
+        except ValueError:
+            pass
+    return Path(value)
+
+
+def _command_crowd(args) -> int:
+    import facecore
+    from facecore.blend import check_threshold
+    from facecore.crowd import check_output_folder, crowd_humans, make_crowd
+
+    check_threshold(args.threshold)
+    humans = _crowd_humans(args.humans)
+    crowd_humans(humans)
+    check_output_folder(args.output)
+    if args.workers is not None and args.workers < 1:
+        raise facecore.ParameterError(f"--workers must be at least 1, got {args.workers}")
+    artistic = None
+    if args.artistic:
+        artistic = facecore.load_face(args.artistic)
+        if not facecore.reference.is_reference_topology(artistic.vertices, artistic.faces):
+            facecore.registration.sidecar_landmarks(args.artistic)
+    from app.render import render_crowd
+
+    model = _load_model(args)
+    if artistic is None:
+        artistic = facecore.demo_faces()[1]
+    else:
+        face, registration = _registered(args.artistic, model, face=artistic)
+        artistic = registration if registration is not None and not args.reference_topology else face
+    bar = _ProgressBar("making the crowd")
+    try:
+        result = make_crowd(model, artistic, humans, args.threshold, args.output, workers=args.workers,
+                            progress=bar, sheet=render_crowd)
+    finally:
+        bar.close()
+    print(
+        f"wrote {result.count} characters (OBJ + MTL + PNG) and {result.sheet} to {args.output}: "
+        f"{result.characters_per_second:.1f} characters per second on {result.workers} "
+        f"process{'es' if result.workers > 1 else ''} ({result.seconds:.2f} s, export included)"
+    )
+    return 0
+
+
 def _command_bench(args) -> int:
     from facecore.bench import format_report, run_benchmark
 
@@ -220,6 +268,19 @@ def build_parser() -> argparse.ArgumentParser:
                        help="write the result in the reference topology, not on the artist's own mesh")
     blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     blend.set_defaults(run=_command_blend)
+
+    crowd = commands.add_parser("crowd", help="blend many humans into one artistic face: a crowd of characters")
+    crowd.add_argument("--artistic", metavar="MESH", help="the artistic face (default: the embedded demo cartoon)")
+    crowd.add_argument("--humans", required=True, metavar="DIR_OR_N",
+                       help="a folder of human meshes, or a number of held-out sampled humans")
+    crowd.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
+    crowd.add_argument("--workers", type=int, help="processes (default: every core)")
+    crowd.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    crowd.add_argument("--reference-topology", action="store_true",
+                       help="write the characters in the reference topology, not on the artist's own mesh")
+    crowd.add_argument("-o", "--output", required=True, metavar="OUT/", type=Path,
+                       help="folder for the characters and contact-sheet.png (created if missing)")
+    crowd.set_defaults(run=_command_crowd)
 
     bench = commands.add_parser("bench", help="time the slider update, the model build and load")
     bench.add_argument("--json", action="store_true", help="print the report as JSON")

@@ -1,17 +1,31 @@
-"""Off-screen rendering of faces to images: contact sheets for people to judge results by."""
+"""Off-screen rendering of faces to images: contact sheets for people to judge results by.
+
+Without an X display VTK renders through EGL (Mesa's llvmpipe on a machine without a GPU:
+libEGL with Mesa's EGL driver and DRI, Debian's libegl1, libegl-mesa0 and libgl1-mesa-dri);
+asking for its EGL window up front spares the warning it prints when it finds no X server.
+"""
 
 from __future__ import annotations
 
+import math
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
-import pyvista as pv
+
+if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+import pyvista as pv  # noqa: E402  (after the render window choice above)
 from PIL import Image, ImageDraw
 
 import facecore
 
 TILE = (360, 420)
+CROWD_TILE = (200, 240)
 BACKGROUND = "#2b2d31"
+TITLE_COLOUR = (235, 235, 235)
 
 
 def face_polydata(face: facecore.Face) -> pv.PolyData:
@@ -51,11 +65,51 @@ def render_sheet(faces: list[facecore.Face], titles: list[str], columns: int = 4
         image = plotter.screenshot(return_img=True)
     finally:
         plotter.close()
-    sheet = Image.fromarray(image[..., :3])
+    return _draw_titles(np.ascontiguousarray(image[..., :3]), titles, columns, tile)
+
+
+def _draw_titles(image: np.ndarray, titles: list[str], columns: int, tile) -> np.ndarray:
+    sheet = Image.fromarray(image)
     draw = ImageDraw.Draw(sheet)
     for index, title in enumerate(titles):
-        draw.text(((index % columns) * tile[0] + 8, (index // columns) * tile[1] + 6), title, fill=(235, 235, 235))
+        draw.text(((index % columns) * tile[0] + 8, (index // columns) * tile[1] + 6), title, fill=TITLE_COLOUR)
     return np.asarray(sheet)
+
+
+def render_crowd(faces: list[facecore.Face], titles: list[str], tile=CROWD_TILE) -> np.ndarray:
+    """Render many faces front-on in a near-square grid, into an (H, W, 3) uint8 contact sheet.
+
+    One scene with every face in its cell and one orthographic camera, drawn in a single pass
+    without multisampling: on Mesa's software renderer that is measured several times faster
+    than a viewport per face with pyvista's default 8× MSAA (docs/crowd.md).
+    """
+    columns = max(1, math.ceil(math.sqrt(len(faces))))
+    rows = -(-len(faces) // columns)
+    lows = np.array([face.vertices.min(axis=0) for face in faces])
+    highs = np.array([face.vertices.max(axis=0) for face in faces])
+    extent = (highs - lows).max(axis=0)
+    cell_w = 1.08 * max(extent[0], extent[1] * tile[0] / tile[1])
+    cell_h = cell_w * tile[1] / tile[0]
+    plotter = pv.Plotter(off_screen=True, window_size=(tile[0] * columns, tile[1] * rows), border=False)
+    try:
+        plotter.disable_anti_aliasing()
+        plotter.set_background(BACKGROUND)
+        for index, face in enumerate(faces):
+            row, column = divmod(index, columns)
+            cell = np.array([column * cell_w, -row * cell_h, 0.0])
+            centre = (lows[index] + highs[index]) / 2 * np.array([1.0, 1.0, 0.0])
+            add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
+        middle = np.array([(columns - 1) * cell_w / 2, -(rows - 1) * cell_h / 2, 0.0])
+        plotter.enable_parallel_projection()
+        plotter.camera.focal_point = middle
+        plotter.camera.position = middle + np.array([0.0, 0.0, 10.0 * (extent.max() + 1.0)])
+        plotter.camera.up = (0.0, 1.0, 0.0)
+        plotter.camera.parallel_scale = rows * cell_h / 2
+        plotter.reset_camera_clipping_range()
+        image = plotter.screenshot(return_img=True)
+    finally:
+        plotter.close()
+    return _draw_titles(np.ascontiguousarray(image[..., :3]), titles, columns, tile)
 
 
 def save_png(image: np.ndarray, path: str | Path) -> Path:

@@ -1,0 +1,542 @@
+"""A crowd: one character per human in one artistic style at one threshold, made on every core.
+
+The paper's headline use ("a rapid creation of a cartoon crowd"). Everything that depends only on
+the artistic face — its features and coefficients, its texture split and hue, the transfer onto
+the artist's own mesh — is prepared once (:class:`CrowdStyle`); a character then costs the
+human's features and projections, one selection at t, one solve, one texture synthesis and its
+export. Worker processes are forked from the prepared parent, so they start in milliseconds and
+share the model and the style instead of loading and preparing them again (docs/crowd.md has
+the measurements behind every choice here).
+
+A character is exactly ``IdentityBlend(model, human, artistic).at(t)`` (tested), computed
+without the slider's incremental machinery, which a single t does not need.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import multiprocessing
+import os
+import shutil
+import signal
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .blend import check_threshold, normalised_scores
+from .dataset import HELD_OUT_SEED_BASE, held_out_human
+from .errors import DatasetError, EmbodyError, OutputError, ParameterError
+from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
+from .model import GEOMETRY_SPACES, FaceModel
+from .ownmesh import OwnMeshTransfer
+from .reference import is_reference_topology, require_reference_topology
+from .registration import Registration, register
+from .rotations import compose_gradients
+from .skin import skin_colours, texture_seed
+from .spaces import add_components
+from .texture import TEXTURE_SIZE, downsample, hue_coefficients, pad_outside, reference_layout_texture, synthesise_rgb
+
+CHARACTER_PNG_LEVEL = 1
+"""zlib level of the characters' textures: the fastest that still compresses (docs/crowd.md)."""
+SHEET_NAME = "contact-sheet"
+PREVIEW_SIZE = 256
+"""Texture size of the characters handed to the contact sheet (its tiles are smaller still)."""
+
+Progress = Callable[[float, str], None]
+SheetRenderer = Callable[[list, list], np.ndarray]
+
+
+@functools.lru_cache(maxsize=1)
+def _hsv_tables() -> tuple[np.ndarray, np.ndarray]:
+    """V by a pixel's largest channel, S by its largest and smallest, as scikit-image's rgb2hsv
+    computes them in float64 and :func:`texture.to_hsv` rounds them to float32."""
+    from skimage.util import img_as_float
+
+    level = img_as_float(np.arange(256, dtype=np.uint8))
+    delta = level[:, None] - level[None, :]
+    saturation = np.divide(delta, level[:, None], out=np.zeros_like(delta), where=delta > 0)
+    return level.astype(np.float32), saturation.astype(np.float32)
+
+
+def _saturation_value(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """HSV's S and V of uint8 RGB (..., 3), equal to ``to_hsv`` without its costly hue."""
+    value, saturation = _hsv_tables()
+    high = np.maximum(np.maximum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+    low = np.minimum(np.minimum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+    return saturation[high, low], value[high]
+
+
+def texture_tone(texture: np.ndarray, model: FaceModel) -> np.ndarray:
+    """The tone (2, M) of a 1024² reference-layout texture that the texture space projects:
+    ``model.texture.split(texture).tone``, without the full-resolution hue the blend of one
+    human never reads."""
+    work = model.texture.work_map
+    saturation, value = _saturation_value(np.asarray(texture, np.uint8))
+    return np.stack([downsample(channel, work.size).ravel()[work.texels] for channel in (saturation, value)])
+
+
+def _skin_bytes(vertices: np.ndarray, model: FaceModel, index: int) -> np.ndarray:
+    """The generated skin of held-out human ``index`` at the working resolution's texels, (M, 3) uint8."""
+    reference = model.reference
+    colours, _ = skin_colours(vertices, reference.landmarks, model.texture.work_map,
+                              texture_seed(index, HELD_OUT_SEED_BASE))
+    return np.round(colours * 255).astype(np.uint8)
+
+
+def sampled_human(model: FaceModel, index: int) -> Face:
+    """Held-out human ``index`` with its generated skin, as a crowd draws it.
+
+    The shape is :func:`dataset.held_out_human`; the skin is drawn from the held-out texture seed,
+    as the demo human's is, but at the texture space's working resolution — where the model's own
+    dataset skins are drawn, and all of a human's texture that a blend reads — and replicated to
+    the 1024² layout (4 × 4 texels each), so its block average is the drawn skin itself. Drawing
+    it at 1024² takes about 20 times longer for a character that differs only in noise finer than
+    the working resolution.
+    """
+    reference = model.reference
+    vertices = held_out_human(reference, index)
+    texture = None
+    if model.texture is not None:
+        work = model.texture.work_map
+        small = work.to_image(_skin_bytes(vertices, model, index))
+        factor = TEXTURE_SIZE // work.size
+        texture = np.repeat(np.repeat(pad_outside(small, work.mask), factor, axis=0), factor, axis=1)
+    return Face(vertices, reference.faces, reference.uv, texture, name=f"held-out human {index}")
+
+
+class CrowdStyle:
+    """An artistic face prepared for blending many humans into it at one threshold t.
+
+    Parameters
+    ----------
+    model : FaceModel
+    artistic : Face or Registration
+        As for :class:`blend.IdentityBlend`: a registration of a mesh of its own gives the
+        characters on the artist's own mesh.
+    t : float
+        The slider's threshold in [0, 1].
+    """
+
+    def __init__(self, model: FaceModel, artistic, t: float):
+        self.t = check_threshold(t)
+        self.model = model
+        self.own_mesh = None
+        space = model.texture
+        if isinstance(artistic, Registration):
+            if artistic.source is not artistic.face:
+                self.own_mesh = OwnMeshTransfer.prepare(
+                    artistic.source, artistic.face, space.resolution if space is not None else None
+                )
+            artistic = artistic.face
+        require_reference_topology(artistic)
+        self.artistic = artistic
+        self.centroid = artistic.vertices.mean(axis=0)
+        features = model.features(artistic.vertices)
+        self._artistic_features = {name: features.space(name) for name in GEOMETRY_SPACES}
+        self._artistic_coefficients = {
+            name: model.spaces[name].project(vector) for name, vector in self._artistic_features.items()
+        }
+        self.texture = None
+        layout = reference_layout_texture(artistic, model.reference) if space is not None else None
+        if layout is not None:
+            self.texture = space.split(layout)
+            self._artistic_tone_coefficients = space.project(self.texture.tone)
+            self._hue_coefficients = hue_coefficients(self.texture.hue)
+            if self.own_mesh is not None and self.own_mesh.texture is not None:
+                self._own_coefficients = hue_coefficients(self.own_mesh.texture.hue)
+        self._gradients = np.empty((model.reference.n_faces, 3, 3))
+
+    def _taken(self, human: np.ndarray, artistic: np.ndarray, eigenvalues: np.ndarray):
+        """Rows taken from the human at t (score > t, in descending score as the blend adds
+        them) and their coefficient changes."""
+        scores = normalised_scores(human, eigenvalues)
+        rows = np.argsort(-scores, kind="stable")[: int(np.count_nonzero(scores > self.t))]
+        return rows, (human - artistic)[rows]
+
+    def _vertices(self, vertices: np.ndarray) -> np.ndarray:
+        model = self.model
+        repaired = model.identity_features(vertices)
+        blended = {}
+        for name in GEOMETRY_SPACES:
+            space = model.spaces[name]
+            rows, amounts = self._taken(space.project(repaired.space(name)), self._artistic_coefficients[name],
+                                        space.eigenvalues)
+            blended[name] = self._artistic_features[name].copy()
+            add_components(blended[name], space.basis, rows, amounts)
+        n = model.reference.n_faces
+        gradients = compose_gradients(blended["logR"].reshape(n, 3), blended["S"].reshape(n, 6), self._gradients)
+        return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
+
+    def _texture_change(self, tone: np.ndarray) -> np.ndarray:
+        """The identity change of S and V at t as working-resolution images (2, R, R) float32."""
+        space = self.model.texture
+        rows, amounts = self._taken(space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
+        change = np.zeros(space.images.shape[1] * space.images.shape[2])
+        add_components(change, space.images.reshape(space.n_components, -1), rows, amounts)
+        images = np.zeros((2, space.resolution * space.resolution), np.float32)
+        images[:, space.work_map.texels] = change.reshape(2, -1)
+        return images.reshape(2, space.resolution, space.resolution)
+
+    def _character(self, vertices: np.ndarray, tone: np.ndarray | None, name: str) -> Face:
+        reference = self.model.reference
+        result = self._vertices(vertices)
+        change = self._texture_change(tone) if tone is not None and self.texture is not None else None
+        title = f"{name} into {(self.own_mesh.mesh if self.own_mesh else self.artistic).name} at t={self.t:g}"
+        if self.own_mesh is not None:
+            source = self.own_mesh.mesh
+            texture = source.texture
+            if change is not None and self.own_mesh.texture is not None:
+                texture = np.array(source.texture[..., :3], np.uint8, copy=True)
+                self.own_mesh.texture_image(change[0], change[1], self._own_coefficients, texture)
+            moved = self.own_mesh.vertices(result - self.artistic.vertices)
+            return Face(moved, source.faces, source.uv, texture, source.vertex_colors, name=title)
+        if change is not None:
+            texture = np.empty(self.texture.saturation.shape + (3,), np.uint8)
+            synthesise_rgb(self.texture.saturation, self.texture.value, change[0], change[1], self._hue_coefficients,
+                           texture)
+            return Face(result, reference.faces, reference.uv, texture, name=title)
+        uv = self.artistic.uv if self.artistic.uv is not None else reference.uv
+        return Face(result, reference.faces, uv, self.artistic.texture, self.artistic.vertex_colors, name=title)
+
+    def character(self, human) -> Face:
+        """The character of one human (a reference-topology Face or a Registration) at t."""
+        if isinstance(human, Registration):
+            human = human.face
+        require_reference_topology(human)
+        tone = None
+        if self.texture is not None:
+            layout = reference_layout_texture(human, self.model.reference)
+            tone = texture_tone(layout, self.model) if layout is not None else None
+        return self._character(human.vertices, tone, human.name)
+
+    def sampled_character(self, index: int) -> Face:
+        """``character(sampled_human(model, index))``, without making the human's 1024² texture."""
+        vertices = held_out_human(self.model.reference, index)
+        tone = None
+        if self.texture is not None:
+            saturation, value = _saturation_value(_skin_bytes(vertices, self.model, index))
+            tone = np.stack([saturation, value])
+        return self._character(vertices, tone, f"held-out human {index}")
+
+
+@dataclass(frozen=True)
+class CrowdResult:
+    """What :func:`make_crowd` wrote and how fast.
+
+    Attributes
+    ----------
+    characters : tuple of Path
+        Each character's OBJ, in the order of the humans (its MTL and PNG beside it).
+    files : tuple of Path
+        Every file written.
+    sheet : Path or None
+        The contact sheet.
+    seconds : float
+        Wall time of making and exporting the characters, worker start-up included (the
+        preparation of the artistic face and the contact sheet are not).
+    workers : int
+        Processes that made characters (1: in the calling process).
+    """
+
+    characters: tuple[Path, ...]
+    files: tuple[Path, ...]
+    sheet: Path | None
+    seconds: float
+    workers: int
+
+    @property
+    def count(self) -> int:
+        return len(self.characters)
+
+    @property
+    def characters_per_second(self) -> float:
+        return self.count / self.seconds if self.seconds > 0 else math.inf
+
+
+def check_output_folder(folder: str | os.PathLike) -> Path:
+    """Validate a crowd's output folder (it may not exist yet; its parent must).
+
+    Raises
+    ------
+    OutputError
+        A file rather than a folder, a missing parent folder, or not writable.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError("is a file, not a folder", folder)
+    existing = folder if folder.exists() else folder.parent
+    if not existing.is_dir():
+        raise OutputError("folder does not exist", existing)
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputError("folder is not writable", existing)
+    return folder
+
+
+def crowd_humans(humans) -> list:
+    """The humans of a crowd: ``N`` (held-out humans 0 … N−1), a folder of mesh files, or a
+    sequence of mesh paths and Faces.
+
+    Raises
+    ------
+    ParameterError
+        A count below 1.
+    DatasetError
+        A missing folder, or one without mesh files.
+    """
+    if isinstance(humans, (int, np.integer)) and not isinstance(humans, bool):
+        if humans < 1:
+            raise ParameterError(f"a crowd needs at least 1 human, got {int(humans)}")
+        return list(range(int(humans)))
+    if isinstance(humans, (str, os.PathLike)):
+        folder = Path(humans)
+        if not folder.is_dir():
+            raise DatasetError("folder not found" if not folder.exists() else "is not a folder", folder)
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+        if not files:
+            raise DatasetError(f"holds no mesh files ({', '.join(MESH_SUFFIXES)})", folder)
+        return files
+    humans = [Path(h) if isinstance(h, (str, os.PathLike)) else h for h in humans]
+    if not humans:
+        raise ParameterError("a crowd needs at least 1 human, got none")
+    return humans
+
+
+def _names(humans: list) -> list[str]:
+    """Each character's file stem: ``human-000`` … for sampled humans, else the input's stem."""
+    width = max(3, len(str(len(humans) - 1)))
+    names = []
+    for position, human in enumerate(humans):
+        if isinstance(human, int):
+            names.append(f"human-{human:0{width}d}")
+        elif isinstance(human, Path):
+            names.append(human.stem)
+        else:
+            names.append(Path(human.name).stem if human.name else f"human-{position:0{width}d}")
+    seen: dict[str, int] = {}
+    for position, name in enumerate(names):
+        key = name.lower()
+        if key in seen or key == SHEET_NAME:
+            other = _label(humans[seen[key]]) if key in seen else f"the contact sheet {SHEET_NAME}.png"
+            raise DatasetError(f"would be written as {name}.obj, as {other} is; rename one", _label(humans[position]))
+        seen[key] = position
+    return names
+
+
+def _label(human) -> str:
+    return str(human) if isinstance(human, Path) else (getattr(human, "name", "") or f"held-out human {human}")
+
+
+@dataclass
+class _Work:
+    """What the workers inherit (fork) or the calling process uses (one worker)."""
+
+    style: CrowdStyle
+    humans: list
+    names: list[str]
+    folder: Path
+    png_level: int
+    preview: bool
+
+
+_WORK: _Work | None = None
+
+
+def _limit_threads() -> None:
+    """One thread per worker process: the cores are shared out by processes, not threads."""
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    numba.set_num_threads(1)
+    # Ctrl-C reaches the whole process group; the parent alone handles it (and ends the pool).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _preview(face: Face):
+    """The character as the contact sheet needs it: vertices, and its texture at PREVIEW_SIZE."""
+    texture = face.texture
+    if texture is not None and texture.shape[0] > PREVIEW_SIZE and texture.shape[0] % PREVIEW_SIZE == 0:
+        factor = texture.shape[0] // PREVIEW_SIZE
+        texture = texture.reshape(PREVIEW_SIZE, factor, PREVIEW_SIZE, factor, 3).mean(axis=(1, 3)).astype(np.uint8)
+    return face.vertices.astype(np.float32), texture
+
+
+def _make_one(position: int):
+    work = _WORK
+    human = work.humans[position]
+    style = work.style
+    if isinstance(human, int):
+        face = style.sampled_character(human)
+    else:
+        if isinstance(human, Path):
+            loaded = load_face(human)
+            if not is_reference_topology(loaded.vertices, loaded.faces):
+                loaded = register(loaded, style.model, path=human)
+            human = loaded
+        face = style.character(human)
+    written = save_obj(face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level)
+    return position, written, _preview(face) if work.preview else None
+
+
+def _fork_is_safe() -> bool:
+    """Whether forked workers will live: numba terminates a child forked after GNU OpenMP ran."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return False
+    import numba
+
+    try:
+        return numba.threading_layer() != "omp"
+    except ValueError:  # no parallel kernel has run in this process yet
+        return True
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def _run(count: int, workers: int, progress: Progress):
+    """Make every character; yields (position, written, preview) as they finish.
+
+    The first is made here, before any fork: it loads every numba kernel from its cache once
+    (about a second) instead of once per worker, and the workers inherit them loaded.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        yield _make_one(0)
+        if workers == 1:
+            for position in range(1, count):
+                yield _make_one(position)
+            return
+    context = multiprocessing.get_context("fork")
+    with context.Pool(workers, initializer=_limit_threads) as pool:
+        progress(1 / count, f"1/{count} characters, forking {workers} processes")
+        yield from pool.imap_unordered(_make_one, range(1, count))
+
+
+def make_crowd(
+    model: FaceModel,
+    artistic,
+    humans,
+    t: float,
+    output: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    progress: Progress | None = None,
+    sheet: SheetRenderer | None = None,
+    png_level: int = CHARACTER_PNG_LEVEL,
+) -> CrowdResult:
+    """Blend every human into one artistic face at t and export each character.
+
+    Parameters
+    ----------
+    model : FaceModel
+    artistic : Face, Registration or CrowdStyle
+        The style (a Registration of a mesh of its own puts the characters on that mesh).
+    humans : int, folder, or sequence of paths and Faces
+        See :func:`crowd_humans`. Meshes not in the reference topology are registered (with the
+        landmark sidecar beside each); every mesh is read in the worker that blends it.
+    t : float
+    output : folder
+        Created if missing. Each character is ``NAME.obj`` + ``.mtl`` + ``.png`` in it, NAME the
+        input's stem (``human-000``, … for sampled humans), plus ``contact-sheet.png``.
+    workers : int, optional
+        Processes (default: the usable cores). Forked from this process; where forking is not
+        safe (no fork, or GNU OpenMP already running here) the crowd is made in this process.
+    progress : callable(fraction, message), optional
+    sheet : callable(faces, titles) -> (H, W, 3) uint8, optional
+        Renders the contact sheet from small copies of the characters (textures at
+        ``PREVIEW_SIZE``); the app passes its off-screen renderer.
+    png_level : int
+        zlib level of the character textures.
+
+    Returns
+    -------
+    CrowdResult
+
+    Raises
+    ------
+    EmbodyError
+        Any input error (the first character's to fail, naming its file). Nothing is left
+        behind then: the files go to a hidden folder inside ``output`` and are moved into place
+        only once every character and the sheet are written.
+    """
+    global _WORK
+    progress = progress or (lambda fraction, message: None)
+    folder = check_output_folder(output)
+    humans = crowd_humans(humans)
+    names = _names(humans)
+    if folder.exists() and any(isinstance(h, Path) and h.parent.resolve() == folder.resolve() for h in humans):
+        raise OutputError("holds the humans' meshes; write the crowd to another folder", folder)
+    style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic, t)
+    if style.model is not model or style.t != check_threshold(t):
+        raise ParameterError("the prepared style was made for another model or threshold")
+    workers = max(1, min(int(workers or default_workers()), len(humans) - 1))
+    if workers > 1 and not _fork_is_safe():
+        workers = 1
+
+    created = not folder.exists()
+    staging = None
+    try:
+        folder.mkdir(exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=".crowd-", suffix=".part", dir=folder))
+        _WORK = _Work(style, humans, names, staging, png_level, sheet is not None)
+        written: list[list[Path]] = [[] for _ in humans]
+        previews: list = [None] * len(humans)
+        started = time.perf_counter()
+        for done, (position, files, preview) in enumerate(_run(len(humans), workers, progress), start=1):
+            written[position], previews[position] = files, preview
+            progress(done / len(humans), f"{done}/{len(humans)} characters")
+        seconds = time.perf_counter() - started
+        staged = [path for files in written for path in files]
+        if sheet is not None:
+            progress(1.0, "rendering the contact sheet")
+            staged.append(_write_sheet(sheet, style, humans, previews, staging / f"{SHEET_NAME}.png"))
+        final = []
+        for path in staged:
+            os.replace(path, folder / path.name)
+            final.append(folder / path.name)
+    except BaseException as error:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        if created:
+            shutil.rmtree(folder, ignore_errors=True)
+        if isinstance(error, OSError):
+            raise OutputError(f"cannot write ({error.strerror or error})", folder) from None
+        raise
+    finally:
+        _WORK = None
+    shutil.rmtree(staging, ignore_errors=True)
+    characters = tuple(folder / files[0].name for files in written)
+    sheet_path = folder / f"{SHEET_NAME}.png" if sheet is not None else None
+    return CrowdResult(characters, tuple(final), sheet_path, seconds, workers)
+
+
+def _write_sheet(render: SheetRenderer, style: CrowdStyle, humans: list, previews: list, path: Path) -> Path:
+    if style.own_mesh is not None:
+        mesh = style.own_mesh.mesh
+        faces, uv, colours = mesh.faces, mesh.uv, mesh.vertex_colors
+    else:
+        reference = style.model.reference
+        faces, uv, colours = reference.faces, reference.uv, style.artistic.vertex_colors
+        if style.artistic.uv is not None and style.texture is None:
+            uv = style.artistic.uv
+    characters = [
+        Face(vertices.astype(np.float64), faces, uv if texture is not None else None, texture,
+             colours if texture is None else None)
+        for vertices, texture in previews
+    ]
+    titles = [_label(human) if not isinstance(human, Path) else human.name for human in humans]
+    image = render(characters, titles)
+    with atomic_file(path) as stream:
+        stream.write(png_bytes(image))
+    return path
