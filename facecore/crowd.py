@@ -110,7 +110,7 @@ def sampled_human(model: FaceModel, index: int) -> Face:
 
 
 class CrowdStyle:
-    """An artistic face prepared for blending many humans into it at one threshold t.
+    """An artistic face prepared once for blending many humans into it.
 
     Parameters
     ----------
@@ -118,12 +118,9 @@ class CrowdStyle:
     artistic : Face or Registration
         As for :class:`blend.IdentityBlend`: a registration of a mesh of its own gives the
         characters on the artist's own mesh.
-    t : float
-        The slider's threshold in [0, 1].
     """
 
-    def __init__(self, model: FaceModel, artistic, t: float):
-        self.t = check_threshold(t)
+    def __init__(self, model: FaceModel, artistic):
         self.model = model
         self.own_mesh = None
         space = model.texture
@@ -151,20 +148,21 @@ class CrowdStyle:
                 self._own_coefficients = hue_coefficients(self.own_mesh.texture.hue)
         self._gradients = np.empty((model.reference.n_faces, 3, 3))
 
-    def _taken(self, human: np.ndarray, artistic: np.ndarray, eigenvalues: np.ndarray):
+    @staticmethod
+    def _taken(t: float, human: np.ndarray, artistic: np.ndarray, eigenvalues: np.ndarray):
         """Rows taken from the human at t (score > t, in descending score as the blend adds
         them) and their coefficient changes."""
         scores = normalised_scores(human, eigenvalues)
-        rows = np.argsort(-scores, kind="stable")[: int(np.count_nonzero(scores > self.t))]
+        rows = np.argsort(-scores, kind="stable")[: int(np.count_nonzero(scores > t))]
         return rows, (human - artistic)[rows]
 
-    def _vertices(self, vertices: np.ndarray) -> np.ndarray:
+    def _vertices(self, vertices: np.ndarray, t: float) -> np.ndarray:
         model = self.model
         repaired = model.identity_features(vertices)
         blended = {}
         for name in GEOMETRY_SPACES:
             space = model.spaces[name]
-            rows, amounts = self._taken(space.project(repaired.space(name)), self._artistic_coefficients[name],
+            rows, amounts = self._taken(t, space.project(repaired.space(name)), self._artistic_coefficients[name],
                                         space.eigenvalues)
             blended[name] = self._artistic_features[name].copy()
             add_components(blended[name], space.basis, rows, amounts)
@@ -172,21 +170,22 @@ class CrowdStyle:
         gradients = compose_gradients(blended["logR"].reshape(n, 3), blended["S"].reshape(n, 6), self._gradients)
         return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
 
-    def _texture_change(self, tone: np.ndarray) -> np.ndarray:
+    def _texture_change(self, tone: np.ndarray, t: float) -> np.ndarray:
         """The identity change of S and V at t as working-resolution images (2, R, R) float32."""
         space = self.model.texture
-        rows, amounts = self._taken(space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
+        rows, amounts = self._taken(t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
         change = np.zeros(space.images.shape[1] * space.images.shape[2])
         add_components(change, space.images.reshape(space.n_components, -1), rows, amounts)
         images = np.zeros((2, space.resolution * space.resolution), np.float32)
         images[:, space.work_map.texels] = change.reshape(2, -1)
         return images.reshape(2, space.resolution, space.resolution)
 
-    def _character(self, vertices: np.ndarray, tone: np.ndarray | None, name: str) -> Face:
+    def _character(self, vertices: np.ndarray, tone: np.ndarray | None, name: str, t: float) -> Face:
+        t = check_threshold(t)
         reference = self.model.reference
-        result = self._vertices(vertices)
-        change = self._texture_change(tone) if tone is not None and self.texture is not None else None
-        title = f"{name} into {(self.own_mesh.mesh if self.own_mesh else self.artistic).name} at t={self.t:g}"
+        result = self._vertices(vertices, t)
+        change = self._texture_change(tone, t) if tone is not None and self.texture is not None else None
+        title = f"{name} into {(self.own_mesh.mesh if self.own_mesh else self.artistic).name} at t={t:g}"
         if self.own_mesh is not None:
             source = self.own_mesh.mesh
             texture = source.texture
@@ -203,8 +202,9 @@ class CrowdStyle:
         uv = self.artistic.uv if self.artistic.uv is not None else reference.uv
         return Face(result, reference.faces, uv, self.artistic.texture, self.artistic.vertex_colors, name=title)
 
-    def character(self, human) -> Face:
-        """The character of one human (a reference-topology Face or a Registration) at t."""
+    def character(self, human, t: float) -> Face:
+        """The character of one human (a reference-topology Face or a Registration) at threshold t:
+        ``IdentityBlend(model, human, artistic).at(t)``."""
         if isinstance(human, Registration):
             human = human.face
         require_reference_topology(human)
@@ -212,16 +212,16 @@ class CrowdStyle:
         if self.texture is not None:
             layout = reference_layout_texture(human, self.model.reference)
             tone = texture_tone(layout, self.model) if layout is not None else None
-        return self._character(human.vertices, tone, human.name)
+        return self._character(human.vertices, tone, human.name, t)
 
-    def sampled_character(self, index: int) -> Face:
-        """``character(sampled_human(model, index))``, without making the human's 1024² texture."""
+    def sampled_character(self, index: int, t: float) -> Face:
+        """``character(sampled_human(model, index), t)``, without making the human's 1024² texture."""
         vertices = held_out_human(self.model.reference, index)
         tone = None
         if self.texture is not None:
             saturation, value = _saturation_value(_skin_bytes(vertices, self.model, index))
             tone = np.stack([saturation, value])
-        return self._character(vertices, tone, f"held-out human {index}")
+        return self._character(vertices, tone, f"held-out human {index}", t)
 
 
 @dataclass(frozen=True)
@@ -336,6 +336,7 @@ class _Work:
     """What the workers inherit (fork) or the calling process uses (one worker)."""
 
     style: CrowdStyle
+    t: float
     humans: list
     names: list[str]
     folder: Path
@@ -371,14 +372,14 @@ def _make_one(position: int):
     human = work.humans[position]
     style = work.style
     if isinstance(human, int):
-        face = style.sampled_character(human)
+        face = style.sampled_character(human, work.t)
     else:
         if isinstance(human, Path):
             loaded = load_face(human)
             if not is_reference_topology(loaded.vertices, loaded.faces):
                 loaded = register(loaded, style.model, path=human)
             human = loaded
-        face = style.character(human)
+        face = style.character(human, work.t)
     written = save_obj(face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level)
     return position, written, _preview(face) if work.preview else None
 
@@ -472,14 +473,15 @@ def make_crowd(
     """
     global _WORK
     progress = progress or (lambda fraction, message: None)
+    t = check_threshold(t)
     folder = check_output_folder(output)
     humans = crowd_humans(humans)
     names = _names(humans)
     if folder.exists() and any(isinstance(h, Path) and h.parent.resolve() == folder.resolve() for h in humans):
         raise OutputError("holds the humans' meshes; write the crowd to another folder", folder)
-    style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic, t)
-    if style.model is not model or style.t != check_threshold(t):
-        raise ParameterError("the prepared style was made for another model or threshold")
+    style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic)
+    if style.model is not model:
+        raise ParameterError("the prepared style was made for another model")
     workers = max(1, min(int(workers or default_workers()), len(humans) - 1))
     if workers > 1 and not _fork_is_safe():
         workers = 1
@@ -489,7 +491,7 @@ def make_crowd(
     try:
         folder.mkdir(exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".crowd-", suffix=".part", dir=folder))
-        _WORK = _Work(style, humans, names, staging, png_level, sheet is not None)
+        _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None)
         written: list[list[Path]] = [[] for _ in humans]
         previews: list = [None] * len(humans)
         started = time.perf_counter()

@@ -1,0 +1,199 @@
+"""`embody crowd` and facecore.crowd: characters equal to the library's blend, files that read
+back, a contact sheet, one-line errors and nothing half-written."""
+
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+import facecore
+from app.cli import main
+from facecore.blend import IdentityBlend
+from facecore.crowd import CrowdStyle, make_crowd, sampled_human, texture_tone
+from facecore.demo import demo_mesh_path
+from facecore.meshio import load_face
+
+T = 0.3
+
+
+def sheet_size(count, tile=(200, 240)):
+    columns = math.ceil(math.sqrt(count))
+    return (-(-count // columns) * tile[1], columns * tile[0])
+
+
+def one_error_line(stderr):
+    """The error line, after checking there is exactly one and no traceback (progress bars
+    redraw with carriage returns on the same stream)."""
+    lines = [line for chunk in stderr.splitlines() for line in chunk.split("\r") if line.startswith("embody: error:")]
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    return lines[0]
+
+
+def test_character_is_the_identity_blend(model, demo):
+    human, cartoon = demo
+    assert np.array_equal(texture_tone(human.texture, model), model.texture.split(human.texture).tone)
+    style = CrowdStyle(model, cartoon)
+    for person in (human, sampled_human(model, 2)):
+        blend = IdentityBlend(model, person, cartoon)
+        for t in (0.0, T, 1.0):
+            expected = blend.at(t)
+            character = style.character(person, t)
+            assert np.abs(character.vertices - expected.vertices).max() < 1e-9
+            assert np.abs(character.texture.astype(int) - expected.texture).max() <= 1
+    fast, slow = style.sampled_character(2, T), style.character(sampled_human(model, 2), T)
+    assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.texture, slow.texture)
+
+
+@pytest.fixture(scope="module")
+def cartoon_style(model, demo):
+    return CrowdStyle(model, demo[1])
+
+
+def test_crowd_command_writes_the_librarys_characters(model, model_file, cartoon_style, tmp_path, capsys):
+    out = tmp_path / "crowd"
+    assert main(["crowd", "--humans", "3", "-t", str(T), "--workers", "2", "--model", str(model_file),
+                 "-o", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "3 characters" in report and "on 2 processes" in report and "characters per second" in report
+    names = sorted(path.name for path in out.iterdir())
+    expected_names = [f"human-00{i}.{ext}" for i in range(3) for ext in ("mtl", "obj", "png")]
+    assert names == sorted(expected_names + ["contact-sheet.png"])
+    for index in range(3):
+        stem = f"human-00{index}"
+        expected = cartoon_style.character(sampled_human(model, index), T)
+        mesh = trimesh.load(out / f"{stem}.obj", process=False)
+        assert np.abs(np.asarray(mesh.vertices) - expected.vertices).max() < 1e-6
+        assert f"mtllib {stem}.mtl" in (out / f"{stem}.obj").read_text()
+        assert f"map_Kd {stem}.png" in (out / f"{stem}.mtl").read_text()
+        again = load_face(out / f"{stem}.obj")
+        assert np.array_equal(again.texture, expected.texture)
+        assert np.array_equal(again.faces, expected.faces)
+    with Image.open(out / "contact-sheet.png") as sheet:
+        assert sheet.size[::-1] == sheet_size(3)
+        assert np.asarray(sheet.convert("RGB")).std() > 10
+
+
+def test_crowd_of_a_folder_of_meshes(model, model_file, cartoon_style, tmp_path, capsys):
+    people = tmp_path / "people"
+    people.mkdir()
+    facecore.save_obj(sampled_human(model, 5), people / "ada.obj")
+    plain = facecore.Face(sampled_human(model, 6).vertices, model.reference.faces, name="bo")
+    facecore.save_obj(plain, people / "bo.obj")
+    for suffix in (".ply", ".landmarks.json"):
+        with demo_mesh_path("human").parent.joinpath(f"human{suffix}").open("rb") as source:
+            (people / f"cy{suffix}").write_bytes(source.read())
+    out = tmp_path / "crowd"
+    assert main(["crowd", "--humans", str(people), "-t", str(T), "--workers", "2", "--model", str(model_file),
+                 "-o", str(out)]) == 0
+    assert "3 characters" in capsys.readouterr().out
+    assert {p.stem for p in out.glob("*.obj")} == {"ada", "bo", "cy"}
+    registered = facecore.register(load_face(people / "cy.ply"), model, path=people / "cy.ply")
+    for name, human in (("ada", load_face(people / "ada.obj")), ("bo", plain), ("cy", registered)):
+        mesh = trimesh.load(out / f"{name}.obj", process=False)
+        assert np.abs(np.asarray(mesh.vertices) - cartoon_style.character(human, T).vertices).max() < 1e-6, name
+
+
+def test_crowd_on_the_artists_own_mesh(model, own_cartoon, tmp_path):
+    face, registration, _ = own_cartoon
+    style = CrowdStyle(model, registration)
+    seen = []
+
+    def sheet(faces, titles):
+        seen.append((faces, titles))
+        return np.full((40, 60, 3), 128, np.uint8)
+
+    result = make_crowd(model, style, 3, T, tmp_path / "own", workers=2, sheet=sheet)
+    assert result.count == 3 and result.workers == 2 and result.characters_per_second > 0
+    expected = IdentityBlend(model, sampled_human(model, 0), registration).at(T)
+    assert np.abs(style.sampled_character(0, T).vertices - expected.vertices).max() < 1e-9
+    for index, path in enumerate(result.characters):
+        mesh = trimesh.load(path, process=False)
+        assert len(mesh.vertices) == len(face.vertices)
+        assert np.abs(np.asarray(mesh.vertices) - style.sampled_character(index, T).vertices).max() < 1e-6
+    faces, titles = seen[0]
+    assert [len(f.vertices) for f in faces] == [len(face.vertices)] * 3
+    assert titles == [f"held-out human {i}" for i in range(3)]
+    assert np.asarray(Image.open(result.sheet)).shape == (40, 60, 3)
+    assert set(result.files) == set((tmp_path / "own").iterdir())
+
+
+@pytest.fixture
+def bad_inputs(tmp_path):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "a-file").write_text("not a folder")
+    twins = tmp_path / "twins"
+    twins.mkdir()
+    for suffix in (".obj", ".ply"):
+        trimesh.creation.icosphere(1).export(twins / f"same{suffix}")
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    "humans, threshold, output, fragments",
+    [
+        ("0", T, "out", ["at least 1 human", "got 0"]),
+        ("-4", T, "out", ["at least 1 human"]),
+        ("{tmp}/nowhere", T, "out", ["nowhere", "folder not found"]),
+        ("{tmp}/empty", T, "out", ["empty", "holds no mesh files"]),
+        ("{tmp}/twins", T, "out", ["same", "would be written as same.obj"]),
+        ("2", 1.5, "out", ["threshold", "1.5"]),
+        ("2", -0.2, "out", ["threshold"]),
+        ("2", T, "a-file", ["a-file", "is a file, not a folder"]),
+        ("2", T, "missing/out", ["missing", "folder does not exist"]),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(bad_inputs, model_file, capsys, humans, threshold, output,
+                                                   fragments):
+    before = sorted(bad_inputs.rglob("*"))
+    code = main(["crowd", "--humans", humans.format(tmp=bad_inputs), "-t", str(threshold),
+                 "--model", str(model_file), "-o", str(bad_inputs / output)])
+    assert code == 1
+    line = one_error_line(capsys.readouterr().err)
+    for fragment in fragments:
+        assert fragment in line, line
+    assert sorted(bad_inputs.rglob("*")) == before
+
+
+def test_unwritable_output_folder(model_file, tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        target, expected = locked / "out", "folder is not writable"
+        if os.access(locked, os.W_OK):  # root writes anywhere; /proc refuses even root
+            target, expected = Path("/proc/embody-crowd"), "cannot write"
+        assert main(["crowd", "--humans", "2", "-t", str(T), "--model", str(model_file), "-o", str(target)]) == 1
+        assert expected in one_error_line(capsys.readouterr().err)
+        assert not target.exists()
+    finally:
+        locked.chmod(0o700)
+
+
+def test_a_failing_character_leaves_nothing_behind(model_file, model, tmp_path, capsys):
+    people = tmp_path / "people"
+    people.mkdir()
+    for index in range(3):
+        facecore.save_obj(sampled_human(model, index), people / f"p{index}.obj")
+    trimesh.creation.icosphere(3).export(people / "z-sphere.obj")
+    out = tmp_path / "crowd"
+    code = main(["crowd", "--humans", str(people), "-t", str(T), "--workers", "2", "--model", str(model_file),
+                 "-o", str(out)])
+    assert code == 1
+    assert "z-sphere.obj" in one_error_line(capsys.readouterr().err)
+    assert not out.exists()
+    existing = tmp_path / "kept"
+    existing.mkdir()
+    (existing / "notes.txt").write_text("mine")
+    assert main(["crowd", "--humans", str(people), "-t", str(T), "--workers", "2", "--model", str(model_file),
+                 "-o", str(existing)]) == 1
+    capsys.readouterr()
+    assert [p.name for p in existing.iterdir()] == ["notes.txt"]
+    assert sorted(p.name for p in people.iterdir()) == sorted(
+        [f"p{i}.{ext}" for i in range(3) for ext in ("obj", "mtl", "png")] + ["z-sphere.obj"])
+    shutil.rmtree(people)
