@@ -24,13 +24,13 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 
 from .blend import check_threshold, normalised_scores
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
-from .errors import DatasetError, EmbodyError, OutputError, ParameterError
+from .errors import DatasetError, OutputError, ParameterError
 from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
 from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
@@ -359,11 +359,13 @@ def _limit_threads() -> None:
 
 
 def _preview(face: Face):
-    """The character as the contact sheet needs it: vertices, and its texture at PREVIEW_SIZE."""
+    """The character as the contact sheet needs it: vertices, and its texture cut to about
+    PREVIEW_SIZE by taking every n-th texel (a block mean cost 30 ms a character; on a tile a
+    fifth of that size the two look alike)."""
     texture = face.texture
-    if texture is not None and texture.shape[0] > PREVIEW_SIZE and texture.shape[0] % PREVIEW_SIZE == 0:
-        factor = texture.shape[0] // PREVIEW_SIZE
-        texture = texture.reshape(PREVIEW_SIZE, factor, PREVIEW_SIZE, factor, 3).mean(axis=(1, 3)).astype(np.uint8)
+    if texture is not None and texture.shape[0] >= 2 * PREVIEW_SIZE:
+        step = texture.shape[0] // PREVIEW_SIZE
+        texture = np.ascontiguousarray(texture[step // 2 :: step, step // 2 :: step])
     return face.vertices.astype(np.float32), texture
 
 

@@ -1,0 +1,201 @@
+"""Measure what a crowd character costs and how fast `embody crowd` makes them (docs/crowd.md).
+
+1. Stages, in this process on one thread (BLAS and numba limited to 1), each repeated: the model
+   load, a held-out human's shape and skin (at the working resolution and at 1024²), the slider
+   path (IdentityBlend construction + at(t)) against the crowd's single-t path stage by stage,
+   the preview, OBJ text (trimesh against the vectorised writer), PNG encoding (Pillow and
+   embody's writer at several levels) and a whole save_obj.
+2. Worker start-up: a fork pool of the prepared process against a spawn pool whose workers import
+   facecore, load the model and prepare the style themselves.
+3. Whole crowds of N sampled humans with 1 and 2 workers, alternating, ROUNDS times each.
+
+    python tools/measure_crowd.py [--humans 100] [--rounds 3] [--repeats 9] [-t 0.2] [--json]
+"""
+
+import argparse
+import io
+import json
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# Run as a script, the folder on sys.path is tools/: put this checkout's packages first.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+from PIL import Image  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+import facecore  # noqa: E402
+from facecore import crowd, meshio  # noqa: E402
+from facecore.dataset import HELD_OUT_SEED_BASE, held_out_human  # noqa: E402
+from facecore.model import cache_path, read_model  # noqa: E402
+from facecore.skin import skin_colours, skin_texture, texture_seed  # noqa: E402
+from facecore.texture import full_map, synthesise_rgb  # noqa: E402
+
+
+def timed(function, repeats):
+    """Median and p90 in ms of ``repeats`` calls, and the last result."""
+    times, result = [], None
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = function()
+        times.append(time.perf_counter() - started)
+    times = 1000 * np.array(times)
+    return {"median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)), "n": repeats}, result
+
+
+def stages(model, style, t, repeats):
+    reference = model.reference
+    work = model.texture.work_map
+    out = {}
+    out["model_load"], _ = timed(lambda: read_model(cache_path(model.key)), max(3, repeats // 3))
+    counter = iter(range(10_000))
+    out["shape"], vertices = timed(lambda: held_out_human(reference, next(counter)), repeats)
+    out["skin_working_resolution"], _ = timed(
+        lambda: skin_colours(vertices, reference.landmarks, work, texture_seed(1, HELD_OUT_SEED_BASE)), repeats)
+    out["skin_1024"], (skin, _) = timed(
+        lambda: skin_texture(vertices, reference.landmarks, full_map(), texture_seed(1, HELD_OUT_SEED_BASE)), 3)
+    human = facecore.Face(vertices, reference.faces, reference.uv, skin, name="held-out 1024")
+    out["identity_blend_construct"], blend = timed(lambda: facecore.IdentityBlend(model, human, style.artistic), 3)
+    out["identity_blend_at"], _ = timed(lambda: facecore.IdentityBlend(model, human, style.artistic).at(t), 3)
+
+    out["features_and_repair"], repaired = timed(lambda: model.identity_features(vertices), repeats)
+    out["projection_geometry"], _ = timed(
+        lambda: [model.spaces[n].project(repaired.space(n)) for n in ("logR", "S")], repeats)
+    tone = np.stack(crowd._saturation_value(crowd._skin_bytes(vertices, model, 1)))
+    out["projection_texture"], _ = timed(lambda: model.texture.project(tone), repeats)
+    out["selection_and_solve"], _ = timed(lambda: style._vertices(vertices, t), repeats)
+    change = style._texture_change(tone, t)
+    image = np.empty(style.texture.saturation.shape + (3,), np.uint8)
+    out["texture_synthesis"], _ = timed(lambda: synthesise_rgb(
+        style.texture.saturation, style.texture.value, change[0], change[1], style._hue_coefficients, image), repeats)
+    out["character_total"], face = timed(lambda: style.sampled_character(next(counter), t), repeats)
+    out["preview"], _ = timed(lambda: crowd._preview(face), repeats)
+
+    def trimesh_obj():
+        mesh = trimesh.Trimesh(face.vertices, face.faces, visual=trimesh.visual.TextureVisuals(uv=face.uv),
+                               process=False)
+        return trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=True, digits=10)
+
+    out["obj_text_trimesh"], _ = timed(trimesh_obj, max(3, repeats // 3))
+    meshio._TOPOLOGY_CACHE.clear()
+    out["obj_text_vectorised_first"], _ = timed(lambda: meshio._obj_files(face, Path("x.obj"), 0), 1)
+    out["obj_text_vectorised"], _ = timed(lambda: meshio._rows("v %.10f %.10f %.10f\n", face.vertices)
+                                          + meshio._topology_lines(face.faces, face.uv).decode(), repeats)
+    png = {}
+    for level in (1, 6):
+        def pillow(level=level):
+            stream = io.BytesIO()
+            Image.fromarray(face.texture).save(stream, format="PNG", compress_level=level)
+            return stream.getvalue()
+
+        png[f"pillow_{level}"], data = timed(pillow, max(3, repeats // 3))
+        png[f"pillow_{level}"]["bytes"] = len(data)
+    fast = meshio._fast_zlib
+    for level in (0, 1, 6):
+        meshio._fast_zlib = None
+        png[f"zlib_{level}"], data = timed(lambda level=level: meshio.png_bytes(face.texture, level), repeats)
+        png[f"zlib_{level}"]["bytes"] = len(data)
+        meshio._fast_zlib = fast
+        if fast is not None and level in meshio.FAST_ZLIB_LEVELS:
+            png[f"isal_{level}"], data = timed(lambda level=level: meshio.png_bytes(face.texture, level), repeats)
+            png[f"isal_{level}"]["bytes"] = len(data)
+    out["png"] = png
+    with tempfile.TemporaryDirectory() as folder:
+        out["save_obj_level_1"], _ = timed(lambda: facecore.save_obj(face, Path(folder) / "c.obj", png_level=1),
+                                           repeats)
+    return out
+
+
+def _spawned_worker_ready(model_path):
+    """What a spawned worker has to do before its first character."""
+    import facecore as core
+    from facecore.crowd import CrowdStyle
+
+    model = core.load_model(model_path)
+    CrowdStyle(model, core.demo_faces()[1])
+    return os.getpid()
+
+
+def startup(model):
+    out = {}
+    started = time.perf_counter()
+    with multiprocessing.get_context("fork").Pool(2, initializer=crowd._limit_threads) as pool:
+        pool.map(abs, [1, 2], chunksize=1)
+        out["fork_pool_ready_s"] = time.perf_counter() - started
+    started = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_spawned_worker_ready, [cache_path(model.key)] * 2, chunksize=1)
+        out["spawn_pool_ready_s"] = time.perf_counter() - started
+    return out
+
+
+def crowds(model, style, count, t, rounds):
+    runs = {1: [], 2: []}
+    for _ in range(rounds):
+        for workers in (1, 2):
+            load = os.getloadavg()[0]
+            with tempfile.TemporaryDirectory() as folder:
+                result = crowd.make_crowd(model, style, count, t, Path(folder) / "crowd", workers=workers)
+            runs[workers].append({"characters_per_second": result.characters_per_second, "seconds": result.seconds,
+                                  "workers": result.workers, "load_average_before": load})
+    summary = {}
+    for workers, items in runs.items():
+        rates = np.array([item["characters_per_second"] for item in items])
+        summary[workers] = {"median": float(np.median(rates)), "p90": float(np.percentile(rates, 90)),
+                            "min": float(rates.min()), "runs": items}
+    return summary
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--humans", type=int, default=100)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("-t", type=float, default=0.2)
+    parser.add_argument("--skip", nargs="*", default=[], choices=["stages", "startup", "crowds"])
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    model = facecore.load_model()
+    style = crowd.CrowdStyle(model, facecore.demo_faces()[1])
+    report = {"load_average": os.getloadavg(), "isal": meshio._fast_zlib is not None,
+              "threading_layer_forced": numba.config.THREADING_LAYER}
+    if "stages" not in args.skip:
+        numba.set_num_threads(1)
+        with threadpool_limits(1):
+            report["stages"] = stages(model, style, args.t, args.repeats)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    if "startup" not in args.skip:
+        report["startup"] = startup(model)
+    if "crowds" not in args.skip:
+        report["crowds"] = crowds(model, style, args.humans, args.t, args.rounds)
+    report["load_average_after"] = os.getloadavg()
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return
+    for name, value in report.items():
+        if name == "stages":
+            for stage, numbers in value.items():
+                if stage == "png":
+                    for codec, n in numbers.items():
+                        print(f"  png {codec:>9}: {n['median_ms']:8.1f} / {n['p90_ms']:8.1f} ms  {n['bytes']:>9,d} bytes")
+                else:
+                    print(f"  {stage:>27}: {numbers['median_ms']:8.1f} / {numbers['p90_ms']:8.1f} ms (n={numbers['n']})")
+        elif name == "crowds":
+            for workers, numbers in value.items():
+                rates = ", ".join(f"{r['characters_per_second']:.1f} (load {r['load_average_before']:.1f})"
+                                  for r in numbers["runs"])
+                print(f"  {args.humans} humans, {workers} worker(s): median {numbers['median']:.1f}, "
+                      f"p90 {numbers['p90']:.1f} characters/s  [{rates}]")
+        else:
+            print(f"{name}: {value}")
+
+
+if __name__ == "__main__":
+    main()
