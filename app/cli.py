@@ -168,7 +168,7 @@ def _command_crowd(args) -> int:
     finally:
         bar.close()
     print(
-        f"wrote {result.count} characters (OBJ + MTL + PNG) and {result.sheet} to {args.output}: "
+        f"wrote {result.count} characters and {result.sheet.name} to {args.output}: "
         f"{result.characters_per_second:.1f} characters per second on {result.workers} "
         f"process{'es' if result.workers > 1 else ''} ({result.seconds:.2f} s, export included)"
     )

@@ -88,15 +88,16 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=CROWD_TILE)
     lows = np.array([face.vertices.min(axis=0) for face in faces])
     highs = np.array([face.vertices.max(axis=0) for face in faces])
     extent = (highs - lows).max(axis=0)
-    cell_w = 1.08 * max(extent[0], extent[1] * tile[0] / tile[1])
+    cell_w = 1.15 * max(extent[0], extent[1] * tile[0] / tile[1])
     cell_h = cell_w * tile[1] / tile[0]
+    below_title = np.array([0.0, -0.03 * cell_h, 0.0])
     plotter = pv.Plotter(off_screen=True, window_size=(tile[0] * columns, tile[1] * rows), border=False)
     try:
         plotter.disable_anti_aliasing()
         plotter.set_background(BACKGROUND)
         for index, face in enumerate(faces):
             row, column = divmod(index, columns)
-            cell = np.array([column * cell_w, -row * cell_h, 0.0])
+            cell = np.array([column * cell_w, -row * cell_h, 0.0]) + below_title
             centre = (lows[index] + highs[index]) / 2 * np.array([1.0, 1.0, 0.0])
             add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
         middle = np.array([(columns - 1) * cell_w / 2, -(rows - 1) * cell_h / 2, 0.0])
