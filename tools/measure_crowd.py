@@ -141,15 +141,23 @@ def crowds(model, style, count, t, rounds):
     for _ in range(rounds):
         for workers in (1, 2):
             load = os.getloadavg()[0]
+            before = os.times()
             with tempfile.TemporaryDirectory() as folder:
                 result = crowd.make_crowd(model, style, count, t, Path(folder) / "crowd", workers=workers)
+            after = os.times()
+            # CPU time of this process and of the (joined) workers: what the characters cost
+            # however many other processes share the cores.
+            cpu = sum(after[i] - before[i] for i in range(4))
             runs[workers].append({"characters_per_second": result.characters_per_second, "seconds": result.seconds,
-                                  "workers": result.workers, "load_average_before": load})
+                                  "workers": result.workers, "load_average_before": load,
+                                  "cpu_ms_per_character": 1000 * cpu / count})
     summary = {}
     for workers, items in runs.items():
         rates = np.array([item["characters_per_second"] for item in items])
-        summary[workers] = {"median": float(np.median(rates)), "p90": float(np.percentile(rates, 90)),
-                            "min": float(rates.min()), "runs": items}
+        cpu = np.array([item["cpu_ms_per_character"] for item in items])
+        # p90 of the run time, as a rate: the 10th percentile of characters per second.
+        summary[workers] = {"median": float(np.median(rates)), "p90": float(np.percentile(rates, 10)),
+                            "min": float(rates.min()), "cpu_ms_per_character": float(np.median(cpu)), "runs": items}
     return summary
 
 
@@ -192,7 +200,8 @@ def main():
                 rates = ", ".join(f"{r['characters_per_second']:.1f} (load {r['load_average_before']:.1f})"
                                   for r in numbers["runs"])
                 print(f"  {args.humans} humans, {workers} worker(s): median {numbers['median']:.1f}, "
-                      f"p90 {numbers['p90']:.1f} characters/s  [{rates}]")
+                      f"p90 (slow) {numbers['p90']:.1f} characters/s, {numbers['cpu_ms_per_character']:.0f} CPU ms "
+                      f"a character  [{rates}]")
         else:
             print(f"{name}: {value}")
 
