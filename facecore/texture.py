@@ -30,7 +30,8 @@ from .spaces import dot_rows
 if "NUMBA_THREADING_LAYER" not in os.environ:
     # GNU OpenMP, numba's default choice here, is not fork-safe: numba terminates any child forked
     # from a process that has run a parallel kernel, and the crowd forks its workers (crowd.py).
-    # "forksafe" takes TBB when installed, else the workqueue layer, measured as fast here.
+    # "forksafe" takes TBB when installed, else the workqueue layer: on this shared 2-core machine
+    # the 1024² synthesis took 10.5 ms median with it against 16.5 ms with OpenMP (docs/crowd.md).
     numba.config.THREADING_LAYER = "forksafe"
 
 TEXTURE_SIZE = 1024
