@@ -23,7 +23,8 @@ from PIL import Image, ImageDraw
 import facecore
 
 TILE = (360, 420)
-CROWD_TILE = (200, 240)
+CROWD_SHEET_WIDTH = 1600
+CROWD_TILE_WIDTHS = (120, 200)
 BACKGROUND = "#2b2d31"
 TITLE_COLOUR = (235, 235, 235)
 
@@ -76,8 +77,11 @@ def _draw_titles(image: np.ndarray, titles: list[str], columns: int, tile) -> np
     return np.asarray(sheet)
 
 
-def render_crowd(faces: list[facecore.Face], titles: list[str], tile=CROWD_TILE) -> np.ndarray:
+def render_crowd(faces: list[facecore.Face], titles: list[str], tile=None) -> np.ndarray:
     """Render many faces front-on in a near-square grid, into an (H, W, 3) uint8 contact sheet.
+
+    Tiles are 200 × 240 pixels, narrower (down to 120) when that keeps the sheet within
+    1,600 pixels across.
 
     One scene with every face in its cell and one orthographic camera, drawn in a single pass
     without multisampling: on Mesa's software renderer that is measured several times faster
@@ -85,6 +89,9 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=CROWD_TILE)
     """
     columns = max(1, math.ceil(math.sqrt(len(faces))))
     rows = -(-len(faces) // columns)
+    if tile is None:
+        width = int(np.clip(CROWD_SHEET_WIDTH // columns, *CROWD_TILE_WIDTHS))
+        tile = (width, width * 6 // 5)
     lows = np.array([face.vertices.min(axis=0) for face in faces])
     highs = np.array([face.vertices.max(axis=0) for face in faces])
     extent = (highs - lows).max(axis=0)
@@ -99,7 +106,12 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=CROWD_TILE)
             row, column = divmod(index, columns)
             cell = np.array([column * cell_w, -row * cell_h, 0.0]) + below_title
             centre = (lows[index] + highs[index]) / 2 * np.array([1.0, 1.0, 0.0])
-            add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
+            actor = add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
+            if actor.texture is not None:
+                # A tile shows a texture at a fraction of its size: filtered, it does not sparkle
+                # (and the sheet compresses to about half).
+                actor.texture.interpolate = True
+                actor.texture.mipmap = True
         middle = np.array([(columns - 1) * cell_w / 2, -(rows - 1) * cell_h / 2, 0.0])
         plotter.enable_parallel_projection()
         plotter.camera.focal_point = middle

@@ -4,6 +4,8 @@ back, a contact sheet, one-line errors and nothing half-written."""
 import math
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +199,23 @@ def test_a_failing_character_leaves_nothing_behind(model_file, model, tmp_path, 
     assert sorted(p.name for p in people.iterdir()) == sorted(
         [f"p{i}.{ext}" for i in range(3) for ext in ("obj", "mtl", "png")] + ["z-sphere.obj"])
     shutil.rmtree(people)
+
+
+def test_crowd_stays_in_process_where_forking_would_kill_the_workers(model_file, tmp_path):
+    """Under GNU OpenMP numba terminates a child forked after a parallel kernel ran: the crowd
+    must see that and make the characters itself instead of losing its workers."""
+    script = f"""
+import numba, facecore
+from facecore.crowd import make_crowd
+model = facecore.load_model({str(model_file)!r})
+human, cartoon = facecore.demo_faces()
+facecore.IdentityBlend(model, human, cartoon).at(0.5)
+assert numba.threading_layer() == "omp"
+result = make_crowd(model, cartoon, 2, 0.5, {str(tmp_path / "out")!r}, workers=2)
+print(result.workers, result.count)
+"""
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "omp"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["1", "2"]
