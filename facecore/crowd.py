@@ -328,7 +328,11 @@ def _names(humans: list) -> list[str]:
 
 
 def _label(human) -> str:
-    return str(human) if isinstance(human, Path) else (getattr(human, "name", "") or f"held-out human {human}")
+    if isinstance(human, Path):
+        return str(human)
+    if isinstance(human, int):
+        return f"held-out human {human}"
+    return human.name or "an unnamed face"
 
 
 @dataclass
@@ -360,8 +364,8 @@ def _limit_threads() -> None:
 
 def _preview(face: Face):
     """The character as the contact sheet needs it: vertices, and its texture cut to about
-    PREVIEW_SIZE by taking every n-th texel (a block mean cost 30 ms a character; on a tile a
-    fifth of that size the two look alike)."""
+    PREVIEW_SIZE by taking every n-th texel (a block mean cost 30 ms a character, and the
+    sheet's tiles show the texture smaller still, filtered)."""
     texture = face.texture
     if texture is not None and texture.shape[0] >= 2 * PREVIEW_SIZE:
         step = texture.shape[0] // PREVIEW_SIZE
@@ -472,6 +476,10 @@ def make_crowd(
         Any input error (the first character's to fail, naming its file). Nothing is left
         behind then: the files go to a hidden folder inside ``output`` and are moved into place
         only once every character and the sheet are written.
+
+    Notes
+    -----
+    One crowd at a time per process: the workers inherit the work through a module global.
     """
     global _WORK
     progress = progress or (lambda fraction, message: None)

@@ -7,9 +7,12 @@
    embody's writer at several levels) and a whole save_obj.
 2. Worker start-up: a fork pool of the prepared process against a spawn pool whose workers import
    facecore, load the model and prepare the style themselves.
-3. Whole crowds of N sampled humans with 1 and 2 workers, alternating, ROUNDS times each.
+3. Whole crowds of N sampled humans with 1 and 2 workers, alternating, ROUNDS times each, with
+   the CPU time they took (this process and the workers).
+4. One crowd with its contact sheet: the rendering and the whole call.
 
-    python tools/measure_crowd.py [--humans 100] [--rounds 3] [--repeats 9] [-t 0.2] [--json]
+    python tools/measure_crowd.py [--humans 100] [--rounds 3] [--repeats 9] [-t 0.2] [--no-isal]
+                                  [--skip stages startup crowds sheet] [--json]
 """
 
 import argparse
@@ -136,6 +139,27 @@ def startup(model):
     return out
 
 
+def sheet(model, style, count, t):
+    """The contact sheet of ``count`` characters: rendering and PNG writing, once."""
+    from app.render import render_crowd
+
+    seen = {}
+
+    def timed_render(faces, titles):
+        started = time.perf_counter()
+        image = render_crowd(faces, titles)
+        seen["render_s"] = time.perf_counter() - started
+        return image
+
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.perf_counter()
+        result = crowd.make_crowd(model, style, count, t, Path(folder) / "crowd", sheet=timed_render)
+        seen["characters_s"] = result.seconds
+        seen["whole_s"] = time.perf_counter() - started
+        seen["sheet_bytes"] = result.sheet.stat().st_size
+    return seen
+
+
 def crowds(model, style, count, t, rounds):
     runs = {1: [], 2: []}
     for _ in range(rounds):
@@ -167,7 +191,8 @@ def main():
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("-t", type=float, default=0.2)
-    parser.add_argument("--skip", nargs="*", default=[], choices=["stages", "startup", "crowds"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["stages", "startup", "crowds", "sheet"])
+    parser.add_argument("--no-isal", action="store_true", help="crowds with zlib's deflate even if isal is installed")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     model = facecore.load_model()
@@ -181,8 +206,13 @@ def main():
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     if "startup" not in args.skip:
         report["startup"] = startup(model)
+    if args.no_isal:
+        meshio._fast_zlib = None
+        report["isal"] = False
     if "crowds" not in args.skip:
         report["crowds"] = crowds(model, style, args.humans, args.t, args.rounds)
+    if "sheet" not in args.skip:
+        report["sheet"] = sheet(model, style, args.humans, args.t)
     report["load_average_after"] = os.getloadavg()
     if args.json:
         print(json.dumps(report, indent=1))
