@@ -95,8 +95,8 @@ def sampled_human(model: FaceModel, index: int) -> Face:
     as the demo human's is, but at the texture space's working resolution — where the model's own
     dataset skins are drawn, and all of a human's texture that a blend reads — and replicated to
     the 1024² layout (4 × 4 texels each), so its block average is the drawn skin itself. Drawing
-    it at 1024² takes about 20 times longer for a character that differs only in noise finer than
-    the working resolution.
+    it at 1024² takes about 30 times longer; the same seed gives the same traits there, with other
+    fine random detail, and characters whose textures differ by under 1/255 on average.
     """
     reference = model.reference
     vertices = held_out_human(reference, index)
