@@ -84,8 +84,8 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=None) -> np
     1,600 pixels across.
 
     One scene with every face in its cell and one orthographic camera, drawn in a single pass
-    without multisampling: on Mesa's software renderer that is measured several times faster
-    than a viewport per face with pyvista's default 8× MSAA (docs/crowd.md).
+    without multisampling: on Mesa's software renderer that measured 2–5 times faster than a
+    viewport per face with pyvista's default 8× MSAA (docs/crowd.md).
     """
     columns = max(1, math.ceil(math.sqrt(len(faces))))
     rows = -(-len(faces) // columns)
@@ -108,8 +108,7 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=None) -> np
             centre = (lows[index] + highs[index]) / 2 * np.array([1.0, 1.0, 0.0])
             actor = add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
             if actor.texture is not None:
-                # A tile shows a texture at a fraction of its size: filtered, it does not sparkle
-                # (and the sheet compresses to about half).
+                # A tile shows a texture at a fraction of its size: unfiltered, it sparkles.
                 actor.texture.interpolate = True
                 actor.texture.mipmap = True
         middle = np.array([(columns - 1) * cell_w / 2, -(rows - 1) * cell_h / 2, 0.0])

@@ -219,3 +219,18 @@ print(result.workers, result.count)
                           cwd=Path(__file__).resolve().parents[1])
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["1", "2"]
+
+
+@pytest.mark.parametrize("isal", [True, False])
+def test_character_textures_read_back_with_either_deflate(cartoon_style, model, monkeypatch, tmp_path, isal):
+    from facecore import meshio
+
+    if not isal:
+        monkeypatch.setattr(meshio, "_fast_zlib", None)
+    elif meshio._fast_zlib is None:
+        pytest.skip("isal is not installed")
+    character = cartoon_style.sampled_character(7, T)
+    for level in (0, 1, 6):
+        facecore.save_obj(character, tmp_path / f"c{level}.obj", png_level=level)
+        with Image.open(tmp_path / f"c{level}.png") as image:
+            assert np.array_equal(np.asarray(image.convert("RGB")), character.texture)
