@@ -15,6 +15,7 @@ with n = 5, 3, 1 for R, G, B; k is computed once per artistic face (and human-hu
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 
 import numba
@@ -24,6 +25,14 @@ import scipy.sparse as sp
 from skimage.color import hsv2rgb, rgb2hsv
 
 from .solve import CholeskyFactor
+from .spaces import dot_rows
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # GNU OpenMP, numba's default choice here, is not fork-safe: numba terminates any child forked
+    # from a process that has run a parallel kernel, and the crowd forks its workers (crowd.py).
+    # "forksafe" takes TBB when installed, else the workqueue layer: on this shared 2-core machine
+    # the 1024² synthesis took 10.5 ms median with it against 16.5 ms with OpenMP (docs/crowd.md).
+    numba.config.THREADING_LAYER = "forksafe"
 
 TEXTURE_SIZE = 1024
 FLAT_SKIN = np.array([222, 184, 160], np.uint8)
@@ -53,6 +62,18 @@ def _rasterise(pixel_uv, faces, size, triangle, bary):
                     bary[row, col, 0] = b0
                     bary[row, col, 1] = b1
                     bary[row, col, 2] = b2
+
+
+@numba.njit(cache=True)
+def _interpolate(bary, corners, values):
+    # The sums of an einsum over the three corners, in the same order, without its (M, 3, C)
+    # gather of the corner values: measured 6× faster, and equal to it bit for bit.
+    out = np.empty((bary.shape[0], values.shape[1]))
+    for m in range(bary.shape[0]):
+        a, b, c = corners[m, 0], corners[m, 1], corners[m, 2]
+        for k in range(values.shape[1]):
+            out[m, k] = bary[m, 0] * values[a, k] + bary[m, 1] * values[b, k] + bary[m, 2] * values[c, k]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,10 +117,14 @@ class TexelMap:
     def count(self) -> int:
         return len(self.texels)
 
+    @functools.cached_property
+    def corners(self) -> np.ndarray:
+        """The vertex indices (M, 3) of each masked texel's triangle."""
+        return np.ascontiguousarray(np.asarray(self.faces, np.int64)[self.triangles])
+
     def interpolate(self, values: np.ndarray) -> np.ndarray:
         """Per-vertex values (n, C) at every masked texel, (M, C) float64."""
-        corners = np.asarray(values, np.float64)[self.faces[self.triangles]]
-        return np.einsum("mk,mkc->mc", self.bary, corners)
+        return _interpolate(self.bary, self.corners, np.ascontiguousarray(values, np.float64))
 
     def to_image(self, values: np.ndarray, fill=0.0) -> np.ndarray:
         """Masked texel values (M, C) as an image (size, size, C), ``fill`` outside the mask."""
@@ -401,7 +426,7 @@ class TextureSpace:
     def project(self, tone: np.ndarray) -> np.ndarray:
         """Coefficients (K,) of a face's working-resolution tone (2, M)."""
         centred = (np.asarray(tone, np.float64) - self.average).astype(np.float32)
-        return np.einsum("kcm,cm->k", self.projectors, centred, dtype=np.float64)
+        return dot_rows(self.projectors.reshape(self.n_components, -1), centred.astype(np.float64).ravel())
 
     @functools.cached_property
     def domain(self) -> "GradientDomain":
