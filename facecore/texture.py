@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from dataclasses import dataclass
 
 import numba
@@ -33,6 +34,10 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     # "forksafe" takes TBB when installed, else the workqueue layer: on this shared 2-core machine
     # the 1024² synthesis took 10.5 ms median with it against 16.5 ms with OpenMP (docs/crowd.md).
     numba.config.THREADING_LAYER = "forksafe"
+
+# The workqueue layer aborts the process when two threads launch parallel kernels at once (the
+# app prepares faces in a worker thread while the GUI thread updates): they take turns.
+_PARALLEL_KERNELS = threading.Lock()
 
 TEXTURE_SIZE = 1024
 FLAT_SKIN = np.array([222, 184, 160], np.uint8)
@@ -320,7 +325,8 @@ def synthesise_rgb(saturation, value, delta_s, delta_v, coefficients, out):
     out
     """
     lo, hi, frac = _bilinear_taps(saturation.shape[0], delta_s.shape[0])
-    return _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out)
+    with _PARALLEL_KERNELS:
+        return _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out)
 
 
 @functools.lru_cache(maxsize=1)
@@ -507,6 +513,23 @@ def bilinear_taps_at(uv: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]
 
 
 @numba.njit(cache=True, fastmath=True, parallel=True)
+def _synthesise_at_taps(saturation, value, coefficients, texels, indices, weights, delta_s, delta_v, out):
+    one, zero, byte, half = np.float32(1.0), np.float32(0.0), np.float32(255.0), np.float32(0.5)
+    for m in numba.prange(texels.shape[0]):
+        texel = texels[m]
+        ds = zero
+        dv = zero
+        for k in range(4):
+            ds += weights[m, k] * delta_s[indices[m, k]]
+            dv += weights[m, k] * delta_v[indices[m, k]]
+        s = min(max(saturation[texel] + ds, zero), one)
+        v = min(max(value[texel] + dv, zero), one)
+        scale = byte * v
+        for c in range(3):
+            out[texel, c] = np.int32(scale * (one - s * coefficients[texel, c]) + half)
+    return out
+
+
 def synthesise_at_taps(saturation, value, coefficients, texels, indices, weights, delta_s, delta_v, out):
     """Fixed-hue synthesis in another UV layout: each listed texel adds the identity change
     sampled through its taps (weights already include any fade) to its own S and V.
@@ -525,17 +548,5 @@ def synthesise_at_taps(saturation, value, coefficients, texels, indices, weights
     out : (N, 3) uint8
         Holds the artist texture; the listed texels are overwritten.
     """
-    one, zero, byte, half = np.float32(1.0), np.float32(0.0), np.float32(255.0), np.float32(0.5)
-    for m in numba.prange(texels.shape[0]):
-        texel = texels[m]
-        ds = zero
-        dv = zero
-        for k in range(4):
-            ds += weights[m, k] * delta_s[indices[m, k]]
-            dv += weights[m, k] * delta_v[indices[m, k]]
-        s = min(max(saturation[texel] + ds, zero), one)
-        v = min(max(value[texel] + dv, zero), one)
-        scale = byte * v
-        for c in range(3):
-            out[texel, c] = np.int32(scale * (one - s * coefficients[texel, c]) + half)
-    return out
+    with _PARALLEL_KERNELS:
+        return _synthesise_at_taps(saturation, value, coefficients, texels, indices, weights, delta_s, delta_v, out)
