@@ -147,26 +147,25 @@ def pad_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return image[rows, cols]
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _rgb_bytes_to_hsv(rgb, out):
-    scale = np.float32(1.0 / 255.0)
+    # float64 without fastmath, as scikit-image computes it: S and V come out bit-identical to
+    # rgb2hsv's rounded to float32 (the crowd reads S and V from tables built that way).
     for i in range(rgb.shape[0]):
-        r, g, b = np.float32(rgb[i, 0]) * scale, np.float32(rgb[i, 1]) * scale, np.float32(rgb[i, 2]) * scale
+        r, g, b = rgb[i, 0] / 255.0, rgb[i, 1] / 255.0, rgb[i, 2] / 255.0
         high = max(r, g, b)
         delta = high - min(r, g, b)
-        hue = np.float32(0.0)
+        hue = 0.0
         if delta > 0:
             if high == r:
                 hue = (g - b) / delta
             elif high == g:
-                hue = np.float32(2.0) + (b - r) / delta
+                hue = 2.0 + (b - r) / delta
             else:
-                hue = np.float32(4.0) + (r - g) / delta
-            hue = hue / np.float32(6.0)
-            if hue < 0:
-                hue += np.float32(1.0)
+                hue = 4.0 + (r - g) / delta
+            hue = (hue / 6.0) % 1.0
         out[i, 0] = hue
-        out[i, 1] = delta / high if delta > 0 else np.float32(0.0)
+        out[i, 1] = delta / high if delta > 0 else 0.0
         out[i, 2] = high
     return out
 

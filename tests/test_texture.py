@@ -209,8 +209,6 @@ def test_hsv_kernel_matches_scikit_image(demo):
     rng = np.random.default_rng(5)
     for image in (demo[1].texture[..., :3], rng.integers(0, 256, (64, 64, 3)).astype(np.uint8),
                   np.full((4, 4, 3), 128, np.uint8), np.zeros((2, 2, 3), np.uint8)):
-        expected, got = rgb2hsv(image), to_hsv(image)
+        expected, got = rgb2hsv(image).astype(np.float32), to_hsv(image)
         assert got.dtype == np.float32 and got.shape == image.shape
-        hue = np.abs(expected[..., 0] - got[..., 0])
-        assert np.minimum(hue, 1 - hue).max() < 1e-5
-        assert np.abs(expected[..., 1:] - got[..., 1:]).max() < 1e-5
+        assert np.array_equal(expected, got)
