@@ -2,8 +2,9 @@
 
 A drag is simulated by setting the slider as Qt would while the user drags (the slider held
 down, one step at a time) and letting the event loop run until the result is on screen: the
-coalescing timer fires, the core solves, the arrays are written (upload), VTK renders, and Qt
-paints the label and status bar. Opening is timed in a fresh process, from its start until the
+core solves, the arrays are written (upload), VTK renders into the viewport's framebuffer, and
+Qt paints (the viewport's blit, the slider, the label and the status bar, composed into the
+window). Opening is timed in a fresh process, from its start until the
 window has been shown and rendered, with the model already cached.
 """
 
@@ -46,8 +47,6 @@ def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10, preview:
             value = (start + (number + 1) * step) % (SLIDER_STEPS + 1)
             began = time.perf_counter()
             window.slider.setValue(value)
-            while window._pending is not None:
-                app.processEvents()
             shown = time.perf_counter()
             app.processEvents()
             ended = time.perf_counter()

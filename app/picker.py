@@ -20,7 +20,7 @@ import facecore
 from facecore.landmarks import GUIDED_ORDER, KEY_LANDMARKS, landmark_name, suggest_landmark
 from facecore.registration import MIN_LANDMARKS, sidecar_path, write_landmarks
 
-from .views import FaceView
+from .views import FaceView, titled
 
 CLICK_SLOP = 4  # pixels a press may move and still count as a click, not a rotation
 PLACED, CURRENT, SUGGESTED = "#4cd964", "#ff3b30", "#ffcc00"
@@ -58,8 +58,8 @@ class LandmarkPicker(QtWidgets.QDialog):
         views = QtWidgets.QHBoxLayout()
         self.reference_view = FaceView(self, "reference: the point wanted")
         self.mesh_view = FaceView(self, "your mesh: click the same point")
-        views.addWidget(self.reference_view, 1)
-        views.addWidget(self.mesh_view, 1)
+        views.addWidget(titled(self.reference_view, self), 1)
+        views.addWidget(titled(self.mesh_view, self), 1)
         layout.addLayout(views, 1)
         buttons = QtWidgets.QHBoxLayout()
         self.undo_button = self._button(buttons, "Undo last", QtGui.QKeySequence.StandardKey.Undo, self.undo)

@@ -15,7 +15,7 @@ import numpy as np
 import pyvista as pv
 import scipy.sparse as sp
 from pyvistaqt import QtInteractor
-from PySide6 import QtCore
+from PySide6 import QtCore, QtWidgets
 from vtkmodules.util.numpy_support import numpy_to_vtk
 from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkRenderingCore import vtkCellPicker, vtkCoordinate, vtkTexture
@@ -57,6 +57,19 @@ def dropped_mesh_path(mime: QtCore.QMimeData) -> str | None:
     return None
 
 
+def titled(view: "FaceView", parent) -> QtWidgets.QWidget:
+    """The view under a Qt label with its title (VTK text in the scene cost 2.5 ms per render)."""
+    box = QtWidgets.QWidget(parent)
+    layout = QtWidgets.QVBoxLayout(box)
+    layout.setContentsMargins(0, 0, 0, 0)
+    layout.setSpacing(2)
+    label = QtWidgets.QLabel(view.title, box)
+    label.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
+    layout.addWidget(label)
+    layout.addWidget(view.interactor, 1)
+    return box
+
+
 class FaceView(QtInteractor):
     """One viewport showing one face mesh, front view, lit; optionally a drop target for mesh files.
 
@@ -71,6 +84,11 @@ class FaceView(QtInteractor):
     def __init__(self, parent, title: str, accepts_drops: bool = False):
         super().__init__(parent, auto_update=False, multi_samples=0)
         self.set_background(BACKGROUND)
+        # Two lights, not pyvista's five-light kit: every light is a term in llvmpipe's fragment
+        # shader, and the kit made a render of the result viewport 16 ms against 11 ms.
+        self.remove_all_lights()
+        self.add_light(pv.Light(light_type="headlight", intensity=0.7))
+        self.add_light(pv.Light(position=(-1.0, 1.2, 1.0), light_type="camera light", intensity=0.45))
         self.title = title
         self.mesh: pv.PolyData | None = None
         self.texture_buffer: np.ndarray | None = None
@@ -109,7 +127,6 @@ class FaceView(QtInteractor):
         else:
             actor = self.add_mesh(self.mesh, color=SKIN, specular=0.15, name="face")
         actor.prop.interpolation = "gouraud"  # with our own normals, updated in place
-        self.add_text(self.title, font_size=10, color="white", name="title")
 
     def _owned_texture(self, image: np.ndarray) -> vtkTexture:
         """A VTK texture reading a buffer of ours (bottom-up rows, as VTK wants), so an update is a copy."""

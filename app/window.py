@@ -1,8 +1,8 @@
 """The desktop window: human, result and artistic face side by side, and the identity slider.
 
-Only the result viewport re-renders on a slider change, and its mesh is updated in place. Slider
-events are coalesced: the newest value is solved once the event queue is empty, so the picture
-never lags behind the slider. Loading a face (registration, preparing the blend) runs in a worker
+Only the result viewport re-renders on a slider change, and its mesh is updated in place. A
+slider event is solved at once, and the mouse moves that arrive meanwhile are compressed, so the
+picture never lags behind the slider. Loading a face (registration, preparing the blend) runs in a worker
 thread behind a progress dialog that can cancel it; the window keeps what it shows until the new
 face is ready, and keeps it for good if loading fails.
 """
@@ -28,7 +28,7 @@ from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 from .picker import LandmarkPicker
 from .session import SESSION_FILTER, FaceSource, Session, read_session, write_session
 from .tasks import BackgroundTask
-from .views import FaceView
+from .views import FaceView, titled
 
 SLIDER_STEPS = 1000
 HUE_STEPS = 100
@@ -110,7 +110,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             view.setToolTip("drop a mesh file here to open it")
         self.views = (self.human_view, self.result_view, self.artistic_view)
         for view in self.views:
-            views.addWidget(view.interactor, 1)
+            views.addWidget(titled(view, central), 1)
         layout.addLayout(views, 1)
         self.human_view.dropped.connect(lambda path: self.open_face("human", path))
         self.artistic_view.dropped.connect(lambda path: self.open_face("artistic", path))
@@ -125,10 +125,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
         self._pending: float | None = None
         self._pending_since: float | None = None
-        self._coalesce = QtCore.QTimer(self)
-        self._coalesce.setSingleShot(True)
-        self._coalesce.setInterval(0)
-        self._coalesce.timeout.connect(self._apply_pending)
+        self._updating = False
         self._settle = QtCore.QTimer(self)
         self._settle.setSingleShot(True)
         self._settle.setInterval(SETTLE_MS)
@@ -251,21 +248,34 @@ class EmbodyWindow(QtWidgets.QMainWindow):
     def _on_slider(self, value: int) -> None:
         if self._pending is None:
             self._pending_since = time.perf_counter()
+        # The label follows with the result (``_show_status``): a label repainted on its own
+        # makes Qt compose the whole window once more before the update, 15-20 ms in software.
         self._pending = value / SLIDER_STEPS
-        self.value_label.setText(f"t = {self._pending:.3f}")
         if not self.slider.isSliderDown():
             self._commit("threshold", self._pending)
-        if not self._coalesce.isActive():
-            self._coalesce.start()
+        if not self._updating:
+            self._apply_pending()
 
     def _texture_at(self, t: float):
         return self.blend.own_texture_at(t) if self.blend.own_mesh is not None else self.blend.texture_at(t)
 
     def _apply_pending(self) -> None:
-        """Show the newest slider value; while dragging (with ``drag_preview``) the geometry only."""
-        if self._pending is None:
-            return
-        t, self._pending = self._pending, None
+        """Show the newest slider value, and any that arrives meanwhile.
+
+        Solved inside the slider's event rather than on a zero timer, so that the slider's own
+        repaint and the new result share one composition of the window (each costs 15-20 ms
+        in software); mouse moves that arrive meanwhile are compressed by Qt, so the picture
+        never lags behind the slider. While dragging (with ``drag_preview``) the geometry only.
+        """
+        self._updating = True
+        try:
+            while self._pending is not None:
+                self._apply(self._pending)
+        finally:
+            self._updating = False
+
+    def _apply(self, t: float) -> None:
+        self._pending = None
         since = self._pending_since
         preview = self.drag_preview and self.slider.isSliderDown()
         try:
@@ -605,7 +615,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         return written
 
     def closeEvent(self, event) -> None:
-        self._coalesce.stop()
         self._settle.stop()
         if self.task is not None:
             self.task.requestInterruption()
