@@ -4,14 +4,14 @@
 2. Similarity alignment (scale, rotation, translation) of the reference to them (Umeyama).
 3. Non-rigid ICP of the reference face onto the input surface: the reference's displacement is
    kept smooth by a Laplacian term whose stiffness decreases stage by stage, landmarks pull their
-   vertices, and every other vertex is pulled to the closest compatible point of the input
-   (point-to-plane, rejected when too far or facing away, so hair, ears, neck and holes that the
-   reference does not cover do not drag it).
+   vertices, every other vertex is pulled onto the tangent plane of the closest compatible point
+   of the input (rejected when too far or facing away, so hair, the back of the head, the neck and
+   holes that the reference does not cover do not drag it), and input near the ears and the nose
+   that nothing covers pulls the vertices there (``NonRigidFit``).
 
 Why not ``trimesh.registration.nricp_amberg``: it rebuilds and re-solves its whole system every
-iteration. Here the system of a stage — stiffness, unit data weights, landmark weights — is fixed,
-so it is factored once per stage and an iteration only rebuilds the right-hand side from the new
-closest points; a rejected vertex is pulled to where it already is instead of being dropped.
+iteration. Here what stays fixed through a stage — the stiffness and the landmark weights — is
+factored once per stage and preconditions a few conjugate-gradient steps per iteration.
 """
 
 from __future__ import annotations
@@ -33,10 +33,22 @@ from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
 
 MIN_LANDMARKS = 8
-STIFFNESS_SCHEDULE = (50.0, 20.0, 8.0, 3.0, 1.0, 0.4)
-ITERATIONS_PER_STAGE = 4
+STIFFNESS_SCHEDULE = (50.0, 12.0, 3.0, 0.8)
+ITERATIONS_PER_STAGE = 6
 LANDMARK_WEIGHT = 10.0
 REJECT_ANGLE_COS = 0.3
+TANGENTIAL_WEIGHT = 0.1
+"""How much sliding along the input costs against moving off it (point-to-plane ICP)."""
+FREE_WEIGHT = 0.1
+"""How firmly a vertex with no compatible input point is held where it is."""
+CG_STEPS = 6
+COVER_EDGES = 2.0
+"""An input point farther than this many reference edges from every vertex is not covered."""
+BORDER_RINGS = 2
+EAR_CORE = 0.87
+EAR_RADIUS = 0.55
+NOSE_RADIUS = 0.22
+"""The parts uncovered input points pull (``_protrusions``), as fractions of the reference's half-width."""
 
 
 class LandmarkError(InputError):
@@ -164,7 +176,7 @@ def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarra
     return scale, rotation, target_mean - scale * rotation @ source_mean
 
 
-def _check_landmarks(landmarks: dict[int, np.ndarray], mesh: trimesh.Trimesh, path) -> None:
+def _check_landmarks(landmarks: dict[int, np.ndarray], surface: "_Surface", path) -> None:
     if len(landmarks) < MIN_LANDMARKS:
         raise LandmarkError(f"{len(landmarks)} landmarks given; registration needs at least {MIN_LANDMARKS}", path)
     points = np.array(list(landmarks.values()))
@@ -172,9 +184,8 @@ def _check_landmarks(landmarks: dict[int, np.ndarray], mesh: trimesh.Trimesh, pa
     singular = np.linalg.svd(centred, compute_uv=False)
     if singular[0] <= 0 or singular[1] < 0.05 * singular[0]:
         raise LandmarkError("landmarks are (nearly) collinear; they cannot fix an orientation", path)
-    size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-    _, distance, _ = trimesh.proximity.closest_point(mesh, points)
-    far = np.flatnonzero(distance > 0.05 * size)
+    _, distance, _ = surface.closest(points)
+    far = np.flatnonzero(distance > 0.05 * surface.size)
     if len(far):
         names = ", ".join(str(list(landmarks)[i]) for i in far[:5])
         raise LandmarkError(f"landmarks {names} are off the surface (more than 5 % of its size away)", path)
@@ -192,7 +203,7 @@ def _check_mesh(face: Face, path) -> trimesh.Trimesh:
     if not (areas > 0).any() or mesh.area <= 0:
         raise RegistrationError("mesh is degenerate (no triangle has an area)", path)
     edges = np.sort(mesh.edges, axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
+    _, counts = np.unique(edges[:, 0] * len(face.vertices) + edges[:, 1], return_counts=True)
     if (counts > 2).mean() > NON_MANIFOLD_SHARE:
         raise RegistrationError(
             f"mesh is non-manifold: {int((counts > 2).sum())} edges are shared by more than two triangles", path
@@ -208,24 +219,63 @@ def _check_mesh(face: Face, path) -> trimesh.Trimesh:
     return mesh
 
 
-def _surface_samples(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points on the input (vertices, edge midpoints, centroids) with their normals and triangles."""
-    faces = mesh.faces
-    corners = mesh.vertices[faces]
-    points = [corners.mean(axis=1)]
-    triangles = [np.arange(len(faces))]
-    for i, j in ((0, 1), (1, 2), (2, 0)):
-        points.append(0.5 * (corners[:, i] + corners[:, j]))
-        triangles.append(np.arange(len(faces)))
-    for k in range(3):
-        points.append(corners[:, k])
-        triangles.append(np.arange(len(faces)))
-    triangles = np.concatenate(triangles)
-    return np.concatenate(points), mesh.face_normals[triangles], triangles
+class _Surface:
+    """The input surface as the fit queries it: points on it (vertices, edge midpoints, centroids)
+    with their triangles' normals in a k-d tree, and closest points.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh):
+        self.mesh = mesh
+        corners = mesh.vertices[mesh.faces]
+        midpoints = 0.5 * (corners + np.roll(corners, -1, axis=1))
+        self.samples = np.concatenate([corners.mean(axis=1)[:, None], midpoints, corners], axis=1).reshape(-1, 3)
+        self.triangles = np.repeat(np.arange(len(mesh.faces)), 7)
+        self.normals = mesh.face_normals[self.triangles]
+        self.tree = cKDTree(self.samples)
+        self.size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest points on the surface (n, 3), their distances (n,) and triangles (n,) int64."""
+        closest, distance, triangles = trimesh.proximity.closest_point(self.mesh, points)
+        return closest, distance, triangles.astype(np.int64)
 
 
 class NonRigidFit:
     """Non-rigid ICP of the reference face onto one input surface, factored once per stage.
+
+    Each iteration minimises, for the current correspondences, over the vertices x
+
+        k ‖L (x − x₀)‖²  +  Σ_found (nᵢ·(xᵢ − qᵢ))² + ε ‖(I − nᵢnᵢᵀ)(xᵢ − xᵢ')‖²
+                         +  Σ_free ε_f ‖xᵢ − xᵢ'‖²  +  Σ_pulled ‖xᵢ − rᵢ‖²  +  w Σ_landmarks ‖xᵢ − pᵢ‖²
+
+    with x₀ the aligned reference, x' the current vertices, q and n the closest compatible input
+    point and its normal, r the mean of the uncovered input points that pull a vertex (below) and
+    p the landmarks. Its matrix changes with the correspondences, so it is solved by conjugate
+    gradients preconditioned with the factor of ``k LᵀL + I + W``, which is fixed per stage: an
+    iteration costs a few back-substitutions, not a factorisation.
+
+    Why point-to-plane with a small tangential weight ε, not an isotropic pull to the projected
+    point (one back-substitution per iteration, and what this fit did first): the isotropic pull
+    holds every vertex where it is along the surface, so the sliding a stretched or shrunk region
+    needs (a grown cranium, a long snout) advanced a fraction per iteration. With 24 iterations
+    the sculpted demo faces' 95th percentile stayed at 1.8–2.7 % of the diagonal; 180 brought it
+    to 1.2–1.5 %, and ε = 0.1 gets there in 24. A larger ε holds humans nearer the neutral's
+    layout (0.3: 0.74 % instead of 0.89 % on the benchmark human) but leaves the sculpted faces
+    and the ears unfinished (1.6–2.0 %).
+
+    Why uncovered input pulls the ears and the nose: a fit that only pulls each reference vertex
+    to its closest input point cannot find a thin flap that starts centimetres away; it lays the
+    reference ear on the skin beside the input's. A held-out human whose ears sit 2 cm forward of
+    the neutral's came out at 3.8 % of the diagonal at the 95th percentile, all of it on the ears;
+    a goblin's snout is the same problem lengthways. So input points near the ears and the nose
+    that no reference vertex covers pull their nearest vertex there. Only there: elsewhere the
+    same pull drags the face onto horns, hair or glasses (measured on the cartoon with two horns
+    on its forehead: its 95th percentile rose from 1.29 % to 1.59 %; with the pull limited to
+    the ears and nose horns change nothing).
 
     Parameters
     ----------
@@ -234,68 +284,189 @@ class NonRigidFit:
 
     def __init__(self, reference: Reference):
         self.reference = reference
-        edges = trimesh.Trimesh(reference.vertices, reference.faces, process=False).edges_unique
+        surface = trimesh.Trimesh(reference.vertices, reference.faces, process=False)
+        edges = surface.edges_unique
         count = reference.n_vertices
         rows = np.concatenate([edges[:, 0], edges[:, 1], edges[:, 0], edges[:, 1]])
         cols = np.concatenate([edges[:, 1], edges[:, 0], edges[:, 0], edges[:, 1]])
         values = np.concatenate([-np.ones(2 * len(edges)), np.ones(2 * len(edges))])
         self.laplacian = sp.csr_matrix((values, (rows, cols)), shape=(count, count))
         self.smoothness = (self.laplacian.T @ self.laplacian).tocsr()
+        self.edge_length = float(surface.edges_unique_length.mean())
+        faces = reference.faces
+        self._corner_sum = sp.csr_matrix(
+            (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))), shape=(count, len(faces))
+        )
+        self.cores, self.protruding = _protrusions(reference)
+        # The border of the face area has no input beyond it to be pulled by: a whole head's
+        # scalp and neck would drag it outwards.
+        border = np.zeros(count, bool)
+        border[surface.edges[trimesh.grouping.group_rows(surface.edges_sorted, require_count=1)].ravel()] = True
+        adjacency = abs(self.laplacian) - sp.diags(abs(self.laplacian).diagonal())
+        for _ in range(BORDER_RINGS):
+            border |= (adjacency @ border.astype(float)) > 0
+        self.protruding &= ~border
+
+    def vertex_normals(self, vertices: np.ndarray) -> np.ndarray:
+        """Area-weighted unit vertex normals (9409, 3) of the reference topology at ``vertices``."""
+        corners = vertices[self.reference.faces]
+        normals = self._corner_sum @ np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
 
     def fit(
         self,
         start: np.ndarray,
-        mesh: trimesh.Trimesh,
+        surface: _Surface,
         landmark_vertices: np.ndarray,
         landmark_points: np.ndarray,
+        scale: float = 1.0,
         progress: Callable[[float, str], None] | None = None,
     ) -> tuple[np.ndarray, bool]:
-        """Deform ``start`` (9409, 3) onto ``mesh``; returns the vertices and whether it converged."""
-        samples, normals, _ = _surface_samples(mesh)
-        tree = cKDTree(samples)
-        size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+        """Deform ``start`` (9409, 3), the reference aligned to the input with ``scale``, onto
+        ``surface``; returns the vertices and whether the last iteration had settled."""
+        samples, normals, tree, size = surface.samples, surface.normals, surface.tree, surface.size
+        edge = self.edge_length * scale
         count = len(start)
-        selector = sp.csr_matrix(
-            (np.full(len(landmark_vertices), LANDMARK_WEIGHT), (landmark_vertices, landmark_vertices)),
-            shape=(count, count),
-        )
+        reaches = (0.2 * size, 0.08 * size)
+        near_points, near_normals = self._near_protrusions(samples, normals, start, edge, reaches[1])
+        weights = np.zeros(count)
+        weights[landmark_vertices] = LANDMARK_WEIGHT
+        landmarks = np.zeros((count, 3))
+        landmarks[landmark_vertices] = landmark_points
+        system = _PlaneSystem(weights, landmarks)
         current = start.copy()
-        normals_now = trimesh.Trimesh(current, self.reference.faces, process=False).vertex_normals
         step = np.inf
         for stage, stiffness in enumerate(STIFFNESS_SCHEDULE):
-            factor = CholeskyFactor((stiffness * self.smoothness + sp.identity(count) + selector).tocsc())
-            reach = size * (0.2 if stage == 0 else 0.08)
+            stiff = (stiffness * self.smoothness).tocsr()
+            factor = CholeskyFactor((stiff + sp.identity(count) + sp.diags(weights)).tocsc())
+            reach = reaches[0] if stage == 0 else reaches[1]
             for _ in range(ITERATIONS_PER_STAGE):
-                target = self._targets(current, normals_now, tree, samples, normals, reach)
-                rhs = target - start
-                rhs[landmark_vertices] += LANDMARK_WEIGHT * (landmark_points - start[landmark_vertices])
-                updated = start + factor.solve(np.ascontiguousarray(rhs))
+                current_normals = self.vertex_normals(current)
+                system.correspond(current, current_normals, tree, samples, normals, reach)
+                system.pull_uncovered(current, current_normals, near_points, near_normals, self.protruding,
+                                          COVER_EDGES * edge, reach)
+                updated = start + system.solve(stiff, factor, start, current - start)
                 step = float(np.sqrt(((updated - current) ** 2).sum(axis=1).mean()))
                 current = updated
                 if not np.isfinite(current).all() or step > size:
-                    raise RegistrationError("the non-rigid fit diverged")
-                normals_now = trimesh.Trimesh(current, self.reference.faces, process=False).vertex_normals
+                    raise RegistrationError("the non-rigid fit diverged (a step larger than the mesh)")
             if progress:
                 progress((stage + 1) / len(STIFFNESS_SCHEDULE), f"non-rigid fit, stage {stage + 1}")
         return current, step < 1e-3 * size
 
-    @staticmethod
-    def _targets(current, current_normals, tree, samples, normals, reach):
-        """Point-to-plane targets on the input; a vertex with no compatible point stays put."""
+    def _near_protrusions(self, samples, normals, start, edge, reach):
+        """The input points within reach of the aligned reference's ears and nose, thinned to one
+        per half reference edge (a dense input would otherwise cost a nearest-vertex query each)."""
+        near = np.zeros(len(samples), bool)
+        for core in self.cores:
+            centre = start[core].mean(axis=0)
+            radius = np.linalg.norm(start[core] - centre, axis=1).max() + reach
+            near |= np.linalg.norm(samples - centre, axis=1) < radius
+        index = np.flatnonzero(near)
+        cells = np.floor(samples[index] / (0.5 * edge)).astype(np.int64)
+        cells -= cells.min(axis=0)
+        span = cells.max(axis=0) + 1
+        _, first = np.unique((cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2], return_index=True)
+        index = index[np.sort(first)]
+        return samples[index], normals[index]
+
+
+class _PlaneSystem:
+    """The per-iteration data term of ``NonRigidFit`` — a target and a 3×3 weight
+    ``isotropic·I + along·nnᵀ`` per vertex — with the landmarks, and the solve with them."""
+
+    def __init__(self, landmark_weights: np.ndarray, landmarks: np.ndarray):
+        count = len(landmark_weights)
+        self.landmark_weights = landmark_weights[:, None]
+        self.landmarks = landmarks
+        self.target = np.zeros((count, 3))
+        self.isotropic = np.zeros(count)
+        self.along = np.zeros(count)
+        self.normal = np.zeros((count, 3))
+
+    def correspond(self, current, current_normals, tree, samples, normals, reach):
+        """Point-to-plane to the closest input point facing the same way; a vertex with none is
+        held loosely where it is (free to follow its neighbours)."""
         distance, nearest = tree.query(current, distance_upper_bound=reach)
-        target = current.copy()
         found = np.flatnonzero(np.isfinite(distance))
         index = nearest[found]
         facing = np.einsum("ij,ij->i", normals[index], current_normals[found]) > REJECT_ANGLE_COS
         found, index = found[facing], index[facing]
+        self.target[:] = current
+        self.isotropic[:] = FREE_WEIGHT
+        self.along[:] = 0.0
+        self.normal[:] = 0.0
         offset = np.einsum("ij,ij->i", current[found] - samples[index], normals[index])
-        target[found] = current[found] - offset[:, None] * normals[index]
-        return target
+        self.target[found] -= offset[:, None] * normals[index]
+        self.isotropic[found] = TANGENTIAL_WEIGHT
+        self.along[found] = 1.0 - TANGENTIAL_WEIGHT
+        self.normal[found] = normals[index]
+
+    def pull_uncovered(self, current, current_normals, points, point_normals, pullable, cover, reach):
+        """Input points farther than ``cover`` from every reference vertex pull their nearest
+        vertex when it is ``pullable`` and faces the same way; it goes to their mean."""
+        if not len(points):
+            return
+        distance, nearest = cKDTree(current).query(points, distance_upper_bound=reach)
+        use = np.isfinite(distance) & (distance > cover)
+        use[use] &= pullable[nearest[use]]
+        use[use] &= np.einsum("ij,ij->i", point_normals[use], current_normals[nearest[use]]) > REJECT_ANGLE_COS
+        vertex = nearest[use]
+        if not len(vertex):
+            return
+        counts = np.bincount(vertex, minlength=len(current))
+        pulled = np.flatnonzero(counts)
+        sums = np.stack([np.bincount(vertex, points[use, c], len(current)) for c in range(3)], axis=1)
+        self.target[pulled] = sums[pulled] / counts[pulled, None]
+        self.isotropic[pulled] = 1.0
+        self.along[pulled] = 0.0
+
+    def _apply(self, stiff, u):
+        along = self.along * np.einsum("ij,ij->i", self.normal, u)
+        return stiff @ u + (self.isotropic[:, None] + self.landmark_weights) * u + along[:, None] * self.normal
+
+    def solve(self, stiff, factor, start, guess):
+        """The displacement u from ``start`` minimising the energy, from ``guess``, by
+        ``CG_STEPS`` preconditioned conjugate-gradient steps."""
+        offset = self.target - start
+        along = self.along * np.einsum("ij,ij->i", self.normal, offset)
+        rhs = self.isotropic[:, None] * offset + along[:, None] * self.normal
+        rhs += self.landmark_weights * (self.landmarks - start)
+        u = guess.copy()
+        residual = rhs - self._apply(stiff, u)
+        z = factor.solve(np.ascontiguousarray(residual))
+        direction = z.copy()
+        rz = float((residual * z).sum())
+        for _ in range(CG_STEPS):
+            if rz <= 0.0:
+                break
+            product = self._apply(stiff, direction)
+            alpha = rz / float((direction * product).sum())
+            u += alpha * direction
+            residual -= alpha * product
+            z = factor.solve(np.ascontiguousarray(residual))
+            rz, previous = float((residual * z).sum()), rz
+            direction = z + (rz / previous) * direction
+        return u
 
 
-def _barycentric(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    closest, distance, triangles = trimesh.proximity.closest_point(mesh, points)
-    return closest, distance, triangles.astype(np.int64), safe_barycentric(mesh.triangles[triangles], closest)
+def _protrusions(reference: Reference) -> tuple[list[np.ndarray], np.ndarray]:
+    """The parts of the reference that stick out, which an input may have much larger: each ear
+    (its vertices beyond ``EAR_CORE`` of the half-width, and every vertex within ``EAR_RADIUS``
+    of them) and the nose (every vertex within ``NOSE_RADIUS`` of its nine landmarks).
+
+    Returns the vertices each part is found around, and the mask of all their vertices."""
+    vertices = reference.vertices
+    width = np.abs(vertices[:, 0]).max()
+    cores, region = [], np.zeros(len(vertices), bool)
+    for side in (-1.0, 1.0):
+        core = np.flatnonzero(side * vertices[:, 0] > EAR_CORE * width)
+        cores.append(core)
+        region |= np.linalg.norm(vertices - vertices[core].mean(axis=0), axis=1) < EAR_RADIUS * width
+    nose = reference.landmarks[27:36]
+    cores.append(nose)
+    region |= cKDTree(vertices[nose]).query(vertices)[0] < NOSE_RADIUS * width
+    return cores, region
 
 
 def safe_barycentric(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -357,7 +528,8 @@ def register(
         if path is None:
             raise LandmarkError("no landmarks given and no mesh path to find a sidecar beside", label)
         landmarks = sidecar_landmarks(path)
-    _check_landmarks(landmarks, mesh, label)
+    surface = _Surface(mesh)
+    _check_landmarks(landmarks, surface, label)
     indices = np.array(sorted(landmarks))
     points = np.array([landmarks[i] for i in indices])
     vertices = reference.landmarks[indices]
@@ -365,18 +537,19 @@ def register(
     start = scale * reference.vertices @ rotation.T + translation
     if progress:
         progress(0.05, "aligned to the landmarks")
-    fitted, converged = _fit_for(reference).fit(start, mesh, vertices, points, progress)
-    closest, distance, triangles, barycentric = _barycentric(mesh, fitted)
-    size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
-    near = distance < 0.02 * size
+    fitted, converged = _fit_for(reference).fit(start, surface, vertices, points, scale, progress)
+    closest, distance, nearest = surface.closest(fitted)
+    barycentric = safe_barycentric(mesh.triangles[nearest], closest)
+    near = distance < 0.02 * surface.size
     fitted = _snap_without_folds(fitted, closest, near, reference.faces)
-    triangles = np.where(near, triangles, -1)
     if progress:
         progress(0.95, "transferring the colour")
-    texture = transfer_texture(face, mesh, _barycentric_triangles(triangles, mesh, fitted), barycentric)
+    # A vertex too far to be snapped still takes its colour from its nearest input triangle.
+    texture = transfer_texture(face, mesh, nearest, barycentric)
     registered = Face(fitted, reference.faces, reference.uv, texture, name=face.name)
     errors = np.linalg.norm(fitted[vertices] - points, axis=1)
-    return Registration(registered, face, triangles, barycentric, np.where(near, 0.0, distance), errors, converged)
+    return Registration(registered, face, np.where(near, nearest, -1), barycentric, np.where(near, 0.0, distance),
+                        errors, converged)
 
 
 def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -394,16 +567,6 @@ def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarra
             return candidate
         snapped[faces[folded].ravel()] = False
     return np.where(snapped[:, None], closest, fitted)
-
-
-def _barycentric_triangles(triangles: np.ndarray, mesh: trimesh.Trimesh, fitted: np.ndarray) -> np.ndarray:
-    """Every vertex's input triangle, including the far ones (their nearest, for colour only)."""
-    if (triangles >= 0).all():
-        return triangles
-    _, _, nearest = trimesh.proximity.closest_point(mesh, fitted[triangles < 0])
-    out = triangles.copy()
-    out[triangles < 0] = nearest
-    return out
 
 
 def transfer_texture(face: Face, mesh: trimesh.Trimesh, triangles: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:

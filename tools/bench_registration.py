@@ -1,9 +1,10 @@
 """Time registration against trimesh's ``nricp_amberg`` on the same input and schedule, in one run.
 
-The input: a held-out sampled human, its face area subdivided on every fourth triangle (about 20k
-vertices), vertex order shuffled, with its 68 landmarks; the truth is known (subdivision keeps the
-original vertices). Both methods start from the same similarity alignment and run the same number
-of stages and iterations (``STIFFNESS_SCHEDULE`` × ``ITERATIONS_PER_STAGE``).
+The input: a held-out sampled human, its face area refined on every sixth triangle and on the
+neighbours that closes (red-green, so the mesh stays one conforming surface; about 20k vertices),
+vertex order shuffled, with its 68 landmarks; the truth is known (refinement keeps the original
+vertices). Both methods start from the same similarity alignment and run the same number of
+stages and iterations (``STIFFNESS_SCHEDULE`` × ``ITERATIONS_PER_STAGE``).
 
     python tools/bench_registration.py [REPEATS]
 """
@@ -19,10 +20,41 @@ from facecore.dataset import held_out_human
 from facecore.registration import ITERATIONS_PER_STAGE, STIFFNESS_SCHEDULE, register, similarity
 
 
+def refine(vertices, faces, chosen):
+    """Split the ``chosen`` triangles in four and close the refinement without T-junctions: a
+    triangle with two or three split edges is split in four too, one with a single split edge in two."""
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    edges = mesh.edges_unique
+    face_edges = mesh.faces_unique_edges  # edge k of a face is (corner k, corner k+1)
+    split = np.zeros(len(edges), bool)
+    split[face_edges[chosen].ravel()] = True
+    while True:
+        count = split[face_edges].sum(axis=1)
+        grow = count == 2
+        if not grow.any():
+            break
+        split[face_edges[grow].ravel()] = True
+    middle = np.full(len(edges), -1)
+    middle[split] = len(vertices) + np.arange(split.sum())
+    out_vertices = np.vstack([vertices, vertices[edges[split]].mean(axis=1)])
+    m = middle[face_edges]
+    a, b, c = faces.T
+    four = count == 3
+    one = count == 1
+    pieces = [faces[count == 0]]
+    pieces += [np.c_[a, m[:, 0], m[:, 2]][four], np.c_[m[:, 0], b, m[:, 1]][four],
+               np.c_[m[:, 2], m[:, 1], c][four], np.c_[m[:, 0], m[:, 1], m[:, 2]][four]]
+    for k in range(3):
+        at = one & (m[:, k] >= 0)
+        first, second, third = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
+        pieces += [np.c_[first, m[:, k], third][at], np.c_[m[:, k], second, third][at]]
+    return out_vertices, np.vstack(pieces)
+
+
 def main(repeats):
     reference = facecore.load_reference()
     truth = held_out_human(reference, 5)
-    vertices, faces = trimesh.remesh.subdivide(truth, reference.faces, face_index=np.arange(0, reference.n_faces, 4))
+    vertices, faces = refine(truth, reference.faces, np.arange(0, reference.n_faces, 6))
     order = np.random.default_rng(1).permutation(len(vertices))
     face = facecore.Face(vertices[order], np.argsort(order)[faces], name="remeshed")
     landmarks = {i: truth[reference.landmarks[i]] for i in range(68)}
