@@ -191,8 +191,10 @@ def _check_landmarks(landmarks: dict[int, np.ndarray], surface: "_Surface", path
         raise LandmarkError(f"landmarks {names} are off the surface (more than 5 % of its size away)", path)
 
 
+LAYOUT_RESIDUAL = 0.5
 NON_MANIFOLD_SHARE = 0.01
 MAIN_PART_SHARE = 0.5
+FOLDED_SHARE = 0.02
 
 
 def _check_mesh(face: Face, path) -> trimesh.Trimesh:
@@ -535,9 +537,11 @@ def register(
     vertices = reference.landmarks[indices]
     scale, rotation, translation = similarity(reference.vertices[vertices], points)
     start = scale * reference.vertices @ rotation.T + translation
+    _check_layout(start[vertices], points, indices, label)
     if progress:
         progress(0.05, "aligned to the landmarks")
     fitted, converged = _fit_for(reference).fit(start, surface, vertices, points, scale, progress)
+    _check_fit(start, fitted, reference.faces, label)
     closest, distance, nearest = surface.closest(fitted)
     barycentric = safe_barycentric(mesh.triangles[nearest], closest)
     near = distance < 0.02 * surface.size
@@ -550,6 +554,40 @@ def register(
     errors = np.linalg.norm(fitted[vertices] - points, axis=1)
     return Registration(registered, face, np.where(near, nearest, -1), barycentric, np.where(near, 0.0, distance),
                         errors, converged)
+
+
+def _check_layout(aligned: np.ndarray, points: np.ndarray, indices: np.ndarray, path) -> None:
+    """Refuse landmarks that no scaled and turned face has: after the best similarity the demo
+    faces' and held-out humans' landmarks are 4–17 % of their spread (RMS) from the reference's,
+    mirrored ones 67–69 %, shuffled ones 98 %, ones placed on the back of the head 76–79 %."""
+    residual = np.sqrt(((aligned - points) ** 2).sum(axis=1).mean())
+    spread = np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean())
+    if residual > LAYOUT_RESIDUAL * spread:
+        worst = indices[np.argsort(np.linalg.norm(aligned - points, axis=1))[::-1][:3]]
+        raise LandmarkError(
+            f"landmarks do not have a face's layout: after the best scale, rotation and shift they are "
+            f"{100 * residual / spread:.0f} % of their spread from a face's (worst: {', '.join(map(str, worst))}); "
+            "are they mirrored, in the wrong order or on the wrong features?",
+            path,
+        )
+
+
+def _check_fit(start: np.ndarray, fitted: np.ndarray, faces: np.ndarray, path) -> None:
+    """Refuse a fit that folded the face over: on a face it turns a handful of triangles in narrow
+    concave places (at most 0.4 % on the demo faces and held-out humans); wrapped round something
+    else (a sphere, a box, a torus with the landmarks on it), or pulled by landmarks on the wrong
+    features, it turns 5–50 %."""
+    def normals(vertices):
+        corners = vertices[faces]
+        return np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+
+    turned = float((np.einsum("ij,ij->i", normals(start), normals(fitted)) <= 0).mean())
+    if turned > FOLDED_SHARE:
+        raise RegistrationError(
+            f"the fit did not settle on a face: it turned {100 * turned:.0f} % of the reference's triangles over "
+            "(is the mesh a face, with the landmarks on its features?)",
+            path,
+        )
 
 
 def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -127,6 +127,31 @@ def test_bad_landmark_layouts_are_refused(remeshed, reference):
         register(face, reference, path="/nowhere/scan.obj")
 
 
+# iBUG-68 index of each landmark's mirror image (left and right swapped).
+MIRRORED = [16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17,
+            27, 28, 29, 30, 35, 34, 33, 32, 31, 45, 44, 43, 42, 47, 46, 39, 38, 37, 36, 41, 40,
+            54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55, 64, 63, 62, 61, 60, 67, 66, 65]
+
+
+def test_landmarks_on_the_wrong_features_are_refused(remeshed, reference):
+    face, _, landmarks, _ = remeshed
+    mirrored = {i: landmarks[MIRRORED[i]] for i in landmarks}
+    with pytest.raises(LandmarkError, match="face's layout.*mirrored"):
+        register(face, reference, landmarks=mirrored)
+
+
+def test_a_fit_that_does_not_find_a_face_is_refused(remeshed, reference):
+    """A torus passes every check on its own (one manifold surface, the landmarks on it and not
+    collinear, a face's layout); wrapping the face round it folds it over."""
+    _, _, landmarks, _ = remeshed
+    points = np.array([landmarks[i] for i in range(68)])
+    torus = trimesh.creation.torus(10.0, 4.0, 64, 32).apply_translation(points.mean(axis=0) - [0, 0, 6.0])
+    on_torus, _, _ = trimesh.proximity.closest_point(torus, points)
+    with pytest.raises(RegistrationError, match="did not settle on a face: it turned [0-9]+ % of the"):
+        register(facecore.Face(torus.vertices, torus.faces, name="torus.obj"), reference,
+                 landmarks=dict(enumerate(on_torus)))
+
+
 def test_tiny_and_degenerate_meshes_are_refused(reference):
     tiny = trimesh.creation.box()
     with pytest.raises(RegistrationError, match="too small"):
