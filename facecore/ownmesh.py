@@ -1,18 +1,32 @@
 """The result on the artist's own mesh: topology, UVs, eyes, hair and rig kept.
 
 The blend happens in the reference topology; its displacement d = x̃ − x_c from the registered
-artistic face is carried onto every vertex of the artist's mesh through one sparse matrix built
+artistic face is carried onto every vertex of the artist's mesh through sparse matrices built
 once per artistic face:
 
+- the displacement is first averaged over a fixed distance on the registered face (K, 1 % of its
+  diagonal, within three rings), so it varies no faster than that anywhere;
 - a vertex on the face region takes the displacement of its closest point on the registered face;
 - a vertex beyond it (back of the head, ears, hair, horns) takes the displacement of its closest
   face point faded smoothly with distance;
 - the whole field is then smoothed a few steps over the artist mesh's own edges, so nothing tears
   at the edge of the face region and no local roughness of the registration folds a triangle;
 - a separate small part (an eyeball, a tooth) moves rigidly: every vertex of it takes the part's
-  mean displacement.
+  mean displacement;
+- a triangle that still turns over is undone: its corners, and the ring around them while it
+  stays turned, take their neighbours' mean displacement until it is upright.
 
-An update is then ``S⁸ (P d)``, one sparse product per step: a few ms for a 50k-vertex mesh.
+Why K: the reference's lip corners, eye corners and nostrils are tiny triangles, and the blend
+turns some of them over (14–31 of them at t = 0 on the demo cartoons, 159 on the goblin, where
+the human's nose replaces a snout). Interpolated, that fold lands on the artist's own tiny
+triangles there, and the smoothing over the artist's edges, which reaches a few edges, reaches
+less than a millimetre where the triangles are that small: 10 triangles of the subdivided cartoon
+head turned at t = 0. Averaged over a fixed distance first, none did; the goblin's field folds
+over a larger area at t = 0 and two of its triangles still turned, which the last step undoes.
+
+An update is ``S⁴ (P (K d))`` and a pass over the triangles (``tools/bench_own_mesh.py``: 8.8 ms
+median for 49,910 vertices on the 2-core machine; eight smoothing steps without K took 13–14 ms
+and left 10 triangles turned).
 """
 
 from __future__ import annotations
@@ -31,7 +45,17 @@ from .texture import synthesise_at_taps
 FADE_START = 0.01
 FADE_END = 0.12
 """Fade of the displacement with distance from the registered face, as fractions of the face diagonal."""
-SMOOTHING_STEPS = 8
+AVERAGING_RADIUS = 0.01
+AVERAGING_RINGS = 3
+"""K: the displacement averaged within this fraction of the face diagonal and this many rings."""
+SMOOTHING_STEPS = 4
+UNFOLD_ROUNDS = 60
+UNFOLD_GROWTH = 3
+UNFOLD_MIN_AREA = 0.01
+UNFOLD_MIN_QUALITY = 0.1
+"""Slivers are not kept upright: triangles under 1 % of the median area (which a sculpt squeezed)
+or of shape quality 4√3·area/Σ edge² under 0.1 (needles a decimation left) turn under almost any
+motion, and undoing that smooths a wide area for nothing (2,080 vertices of the demo human)."""
 RIGID_PART_SHARE = 0.05
 """Connected parts with fewer than this share of the vertices, mostly off the face, move rigidly."""
 
@@ -67,19 +91,120 @@ def _own_texture(mesh: Face, reference_uv: np.ndarray, weights: np.ndarray, work
 @numba.njit(cache=True)
 def _smooth(indptr, indices, data, values, scratch, steps):
     """``values = step^steps @ values`` in place, for a CSR step matrix and (n, 3) values."""
+    source, target = values, scratch
     for _ in range(steps):
         for row in range(values.shape[0]):
             x = y = z = 0.0
             for k in range(indptr[row], indptr[row + 1]):
                 w = data[k]
                 j = indices[k]
-                x += w * values[j, 0]
-                y += w * values[j, 1]
-                z += w * values[j, 2]
-            scratch[row, 0] = x
-            scratch[row, 1] = y
-            scratch[row, 2] = z
+                x += w * source[j, 0]
+                y += w * source[j, 1]
+                z += w * source[j, 2]
+            target[row, 0] = x
+            target[row, 1] = y
+            target[row, 2] = z
+        source, target = target, source
+    if steps % 2:
         values[:] = scratch
+
+
+@numba.njit(cache=True, inline="always")
+def _turned(moved, rest, faces, rest_cross, t):
+    a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+    u0 = rest[b, 0] + moved[b, 0] - rest[a, 0] - moved[a, 0]
+    u1 = rest[b, 1] + moved[b, 1] - rest[a, 1] - moved[a, 1]
+    u2 = rest[b, 2] + moved[b, 2] - rest[a, 2] - moved[a, 2]
+    v0 = rest[c, 0] + moved[c, 0] - rest[a, 0] - moved[a, 0]
+    v1 = rest[c, 1] + moved[c, 1] - rest[a, 1] - moved[a, 1]
+    v2 = rest[c, 2] + moved[c, 2] - rest[a, 2] - moved[a, 2]
+    return ((u1 * v2 - u2 * v1) * rest_cross[t, 0] + (u2 * v0 - u0 * v2) * rest_cross[t, 1]
+            + (u0 * v1 - u1 * v0) * rest_cross[t, 2]) <= 0.0
+
+
+@numba.njit(cache=True)
+def _unfold(moved, rest, faces, rest_cross, guarded, indptr, indices, data, face_indptr, face_indices, rounds):
+    """Undo turned triangles of ``rest + moved`` in place: their corners take the step matrix's
+    mean of their neighbours' displacement, and while any stays turned the relaxed region grows by
+    a ring every ``UNFOLD_GROWTH`` rounds. Only triangles touching a relaxed vertex can change, so
+    after the first pass only those are checked. Returns how many guarded triangles are still turned."""
+    count = moved.shape[0]
+    relaxed = np.zeros(count, np.bool_)
+    members = np.empty(count, np.int64)
+    size = 0
+    turned = 0
+    for t in range(faces.shape[0]):
+        if guarded[t] and _turned(moved, rest, faces, rest_cross, t):
+            turned += 1
+            for k in range(3):
+                v = faces[t, k]
+                if not relaxed[v]:
+                    relaxed[v] = True
+                    members[size] = v
+                    size += 1
+    if turned == 0:
+        return 0
+    checked = np.full(faces.shape[0], -1, np.int64)
+    scratch = np.empty((count, 3))
+    for round in range(rounds):
+        for i in range(size):
+            v = members[i]
+            x = y = z = 0.0
+            for k in range(indptr[v], indptr[v + 1]):
+                j = indices[k]
+                x += data[k] * moved[j, 0]
+                y += data[k] * moved[j, 1]
+                z += data[k] * moved[j, 2]
+            scratch[v, 0] = x
+            scratch[v, 1] = y
+            scratch[v, 2] = z
+        for i in range(size):
+            v = members[i]
+            moved[v, 0] = scratch[v, 0]
+            moved[v, 1] = scratch[v, 1]
+            moved[v, 2] = scratch[v, 2]
+        turned = 0
+        for i in range(size):
+            v = members[i]
+            for k in range(face_indptr[v], face_indptr[v + 1]):
+                t = face_indices[k]
+                if checked[t] != round:
+                    checked[t] = round
+                    if guarded[t] and _turned(moved, rest, faces, rest_cross, t):
+                        turned += 1
+        if turned == 0:
+            return 0
+        if round % UNFOLD_GROWTH == UNFOLD_GROWTH - 1:
+            grown = size
+            for i in range(size):
+                v = members[i]
+                for k in range(indptr[v], indptr[v + 1]):
+                    n = indices[k]
+                    if not relaxed[n]:
+                        relaxed[n] = True
+                        members[grown] = n
+                        grown += 1
+            size = grown
+    return turned
+
+
+def _averaging(vertices: np.ndarray, faces: np.ndarray, radius: float, rings: int) -> sp.csr_matrix:
+    """Row-stochastic K: each vertex's mean over the vertices within ``rings`` edges and ``radius``,
+    weighted (1 − r²/radius²)²; where the triangles are larger than the radius that is the vertex
+    itself."""
+    count = len(vertices)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    step = sp.csr_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                         shape=(count, count)) + sp.identity(count, format="csr")
+    reach = step.copy()
+    for _ in range(rings - 1):
+        reach = reach @ step
+    reach = reach.tocoo()
+    squared = ((vertices[reach.row] - vertices[reach.col]) ** 2).sum(axis=1)
+    weights = np.clip(1.0 - squared / radius**2, 0.0, None) ** 2
+    matrix = sp.csr_matrix((weights, (reach.row, reach.col)), shape=(count, count))
+    matrix.eliminate_zeros()
+    return (sp.diags(1.0 / np.asarray(matrix.sum(axis=1)).ravel()) @ matrix).tocsr()
 
 
 def _components(faces: np.ndarray, count: int) -> np.ndarray:
@@ -130,23 +255,34 @@ class OwnMeshTransfer:
     ----------
     mesh : Face
         The artist's own mesh.
+    averaging : (9409, 9409) sparse
+        K, the displacement's average over ``AVERAGING_RADIUS`` on the registered face.
     matrix : (n_artist, 9409) sparse
-        Displacements of the artist's vertices from the reference's, before smoothing.
+        Displacements of the artist's vertices from the averaged reference ones, before smoothing.
     smoothing : (n_artist, n_artist) sparse
         One smoothing step over the artist's edges (rigid parts held).
     part_rows : (parts, 9409) sparse, part_of : (n_artist,) int64
         The mean displacement row of each rigid part, and each vertex's part (−1 for none).
     weights : (n_artist,) float64
         How much of the face displacement each vertex takes (1 on the face, fading to 0).
+    triangles : (T, 3) int64, rest_cross : (T, 3) float64, guarded : (T,) bool
+        The artist's triangles, their edge cross products, and which are large enough to be kept upright.
+    vertex_faces : (n_artist, T) sparse
+        Each vertex's triangles.
     """
 
     mesh: Face
+    averaging: sp.csr_matrix
     matrix: sp.csr_matrix
     weights: np.ndarray
     reference_uv: np.ndarray
     smoothing: sp.csr_matrix
     part_rows: sp.csr_matrix
     part_of: np.ndarray
+    triangles: np.ndarray
+    rest_cross: np.ndarray
+    guarded: np.ndarray
+    vertex_faces: sp.csr_matrix
     texture: OwnTexture | None = None
 
     @classmethod
@@ -198,8 +334,20 @@ class OwnMeshTransfer:
         texture = None
         if work_size is not None and mesh.texture is not None and mesh.uv is not None:
             texture = _own_texture(mesh, reference_uv, weights, work_size)
-        return cls(mesh=mesh, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv,
-                   smoothing=smoothing, part_rows=part_rows, part_of=part_of, texture=texture)
+        averaging = _averaging(registered.vertices, registered.faces, AVERAGING_RADIUS * diagonal, AVERAGING_RINGS)
+        faces = np.asarray(mesh.faces, np.int64)
+        corners = mesh.vertices[faces]
+        rest_cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        areas = np.linalg.norm(rest_cross, axis=1)
+        squares = (np.diff(corners, axis=1, append=corners[:, :1]) ** 2).sum(axis=(1, 2))
+        quality = 2.0 * np.sqrt(3.0) * areas / np.maximum(squares, 1e-300)
+        guarded = (areas > UNFOLD_MIN_AREA * np.median(areas)) & (quality > UNFOLD_MIN_QUALITY)
+        vertex_faces = sp.csr_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+                                     shape=(count, len(faces)))
+        return cls(mesh=mesh, averaging=averaging, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv,
+                   smoothing=smoothing, part_rows=part_rows, part_of=part_of, triangles=faces, rest_cross=rest_cross,
+                   guarded=guarded,
+                   vertex_faces=vertex_faces, texture=texture)
 
     def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray, out: np.ndarray):
         """The artist texture with the identity change (working-resolution images) added, in ``out``."""
@@ -211,11 +359,15 @@ class OwnMeshTransfer:
 
     def vertices(self, displacement: np.ndarray) -> np.ndarray:
         """The artist mesh's vertices (n_artist, 3) for a reference displacement (9409, 3)."""
-        # Applied step by step: the product of the steps would fill the matrix in (8-ring rows).
-        moved = np.ascontiguousarray(self.matrix @ displacement)
+        averaged = self.averaging @ displacement
+        # Applied step by step: the product of the steps would fill the matrix in (4-ring rows).
+        moved = np.ascontiguousarray(self.matrix @ averaged)
         rigid = self.part_of >= 0
         if rigid.any():
-            moved[rigid] = (self.part_rows @ displacement)[self.part_of[rigid]]
+            moved[rigid] = (self.part_rows @ averaged)[self.part_of[rigid]]
         step = self.smoothing
         _smooth(step.indptr, step.indices, step.data, moved, np.empty_like(moved), SMOOTHING_STEPS)
-        return self.mesh.vertices + moved
+        rest = np.ascontiguousarray(self.mesh.vertices, np.float64)
+        _unfold(moved, rest, self.triangles, self.rest_cross, self.guarded, step.indptr, step.indices, step.data,
+                self.vertex_faces.indptr, self.vertex_faces.indices, UNFOLD_ROUNDS)
+        return rest + moved

@@ -51,6 +51,32 @@ def diagonal(vertices):
     return float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
 
 
+def non_degenerate(vertices, faces):
+    """Triangles that are not slivers: at least 1 % of the median area and of shape quality
+    4√3·area/Σ edge² at least 0.1 (1 for an equilateral triangle)."""
+    corners = vertices[faces]
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    squares = sum(((corners[:, (k + 1) % 3] - corners[:, k]) ** 2).sum(axis=1) for k in range(3))
+    return (area >= 0.01 * np.median(area)) & (4 * np.sqrt(3) * area >= 0.1 * squares)
+
+
+def turned_and_torn(face, result, weights):
+    """Newly turned non-degenerate triangles of ``result`` against the artist mesh ``face``, and
+    the least and most an edge where the face region fades (``weights`` between 0 and 1) stretched:
+    a tear pulls such an edge long (without the smoothing over the artist's edges the demo faces'
+    reach 2.1–2.9× at t = 0); shrinking is the identity's own (the cartoon's big eyes going human)."""
+    import trimesh
+
+    before = trimesh.Trimesh(face.vertices, face.faces, process=False)
+    after = trimesh.Trimesh(result.vertices, result.faces, process=False)
+    turned = np.einsum("ij,ij->i", before.face_normals, after.face_normals) <= 0
+    edges = before.edges_unique
+    fading = (weights[edges].min(axis=1) < 0.999) & (weights[edges].max(axis=1) > 0.001)
+    stretch = after.edges_unique_length[fading] / before.edges_unique_length[fading]
+    return int((turned & non_degenerate(face.vertices, face.faces)).sum()), stretch.min(), stretch.max()
+
+
 @pytest.fixture(scope="session")
 def own_cartoon(reference):
     """The demo cartoon as an artist would bring it: its whole head (face, back of head, neck)

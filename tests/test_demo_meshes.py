@@ -10,7 +10,7 @@ import facecore
 from facecore.demo import DEMO_MESHES, demo_mesh_path
 from facecore.registration import register
 
-from conftest import diagonal
+from conftest import diagonal, turned_and_torn
 
 
 @pytest.fixture(scope="module", params=DEMO_MESHES)
@@ -38,12 +38,10 @@ def test_blend_on_the_demo_mesh_keeps_every_real_triangle_up(registered, model, 
     if name == "human":
         pytest.skip("the human is the identity, not a style")
     blend = facecore.IdentityBlend(model, demo[0], registration)
-    original = trimesh.Trimesh(face.vertices, face.faces, process=False)
-    real = original.area_faces > 0.01 * np.median(original.area_faces)
-    result = blend.at(0.5)
-    moved = trimesh.Trimesh(result.vertices, result.faces, process=False)
-    turned = np.einsum("ij,ij->i", original.face_normals, moved.face_normals) < 0
-    print(f"{name} at t=0.5: {turned.sum()} turned triangles, {(turned & real).sum()} not slivers; "
-          f"smallest area ratio {(moved.area_faces / np.maximum(original.area_faces, 1e-30)).min():.3f}")
-    assert (turned & real).sum() == 0
+    for t in (0.0, 0.25, 0.5):
+        turned, least, most = turned_and_torn(face, blend.at(t), blend.own_mesh.weights)
+        print(f"{name} at t={t}: {turned} turned non-degenerate triangles; edges at the edge of the face "
+              f"region stretched {least:.2f}-{most:.2f}")
+        assert turned == 0
+        assert most < 2.0
     assert np.abs(blend.at(1.0).vertices - face.vertices).max() <= 1e-6 * diagonal(face.vertices)

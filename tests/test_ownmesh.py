@@ -5,7 +5,7 @@ import trimesh
 from facecore.blend import IdentityBlend
 from facecore.errors import ParameterError
 
-from conftest import diagonal
+from conftest import diagonal, turned_and_torn
 
 
 @pytest.fixture(scope="module")
@@ -29,21 +29,16 @@ def test_threshold_one_is_the_artist_mesh_itself(blend, own_cartoon):
     assert np.abs(result.vertices - face.vertices).max() <= 1e-6 * diagonal(face.vertices)
 
 
-def test_lower_t_moves_the_face_without_flipping_or_tearing(blend, own_cartoon):
+@pytest.mark.parametrize("t", [0.0, 0.25, 0.5])
+def test_lower_t_moves_the_face_without_turning_or_tearing(blend, own_cartoon, t):
     face, _, _ = own_cartoon
-    original = trimesh.Trimesh(face.vertices, face.faces, process=False)
-    # The sculpt squeezed a few of the subdivided ICT nostril triangles into slivers (0.2 % of the
-    # median area) that any non-uniform motion turns over; every real triangle must keep its side.
-    real = original.area_faces > 0.01 * np.median(original.area_faces)
-    for t in (0.4, 0.2):
-        result = blend.at(t)
-        moved = trimesh.Trimesh(result.vertices, result.faces, process=False)
-        assert np.abs(result.vertices - face.vertices).max() > 0.1
-        turned = np.einsum("ij,ij->i", original.face_normals, moved.face_normals) < 0
-        print(f"t={t}: {turned.sum()} turned triangles, {(turned & real).sum()} of them not slivers")
-        assert (turned & real).sum() == 0
-        stretch = moved.edges_unique_length / original.edges_unique_length
-        assert stretch.max() < 3.0 and stretch.min() > 0.3
+    result = blend.at(t)
+    assert np.abs(result.vertices - face.vertices).max() > 0.1
+    turned, least, most = turned_and_torn(face, result, blend.own_mesh.weights)
+    print(f"t={t}: {turned} turned non-degenerate triangles; edges at the edge of the face region "
+          f"stretched {least:.2f}-{most:.2f}")
+    assert turned == 0
+    assert most < 2.0
 
 
 def test_eyeballs_move_rigidly(blend, own_cartoon):

@@ -40,6 +40,12 @@ def remeshed(reference):
     return face, truth, landmarks, texture
 
 
+@pytest.fixture(scope="module")
+def registered68(remeshed, reference):
+    face, _, landmarks, _ = remeshed
+    return register(face, reference, landmarks=landmarks)
+
+
 def relative_errors(registration, truth):
     return np.linalg.norm(registration.face.vertices - truth, axis=1) / diagonal(truth)
 
@@ -51,14 +57,13 @@ def test_reference_topology_passes_through_unchanged(demo, reference):
     assert np.array_equal(registration.face.vertices, human.vertices)
 
 
-def test_remeshed_human_with_68_landmarks(remeshed, reference):
-    face, truth, landmarks, _ = remeshed
-    registration = register(face, reference, landmarks=landmarks)
-    errors = relative_errors(registration, truth)
+def test_remeshed_human_with_68_landmarks(remeshed, registered68):
+    face, truth, _, _ = remeshed
+    errors = relative_errors(registered68, truth)
     print(f"68 landmarks, {len(face.vertices)} vertices: median {100 * np.median(errors):.3f} %, "
           f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal")
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
-    assert registration.face.vertices.shape == (9409, 3)
+    assert registered68.face.vertices.shape == (9409, 3)
 
 
 def test_remeshed_human_with_8_landmarks(remeshed, reference):
@@ -70,11 +75,10 @@ def test_remeshed_human_with_8_landmarks(remeshed, reference):
     assert np.median(errors) <= 0.01
 
 
-def test_texture_transfers_through_the_remesh(remeshed, reference):
-    face, _, landmarks, texture = remeshed
-    registration = register(face, reference, landmarks=landmarks)
+def test_texture_transfers_through_the_remesh(remeshed, registered68):
+    texture = remeshed[3]
     mask = full_map().mask
-    error = np.abs(registration.face.texture.astype(int) - texture.astype(int))[mask].mean()
+    error = np.abs(registered68.face.texture.astype(int) - texture.astype(int))[mask].mean()
     print(f"texture transfer mean abs error {error:.2f}/255")
     assert error <= 4
 
