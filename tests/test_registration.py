@@ -40,6 +40,12 @@ def remeshed(reference):
     return face, truth, landmarks, texture
 
 
+@pytest.fixture(scope="module")
+def registered68(remeshed, reference):
+    face, _, landmarks, _ = remeshed
+    return register(face, reference, landmarks=landmarks)
+
+
 def relative_errors(registration, truth):
     return np.linalg.norm(registration.face.vertices - truth, axis=1) / diagonal(truth)
 
@@ -51,14 +57,13 @@ def test_reference_topology_passes_through_unchanged(demo, reference):
     assert np.array_equal(registration.face.vertices, human.vertices)
 
 
-def test_remeshed_human_with_68_landmarks(remeshed, reference):
-    face, truth, landmarks, _ = remeshed
-    registration = register(face, reference, landmarks=landmarks)
-    errors = relative_errors(registration, truth)
+def test_remeshed_human_with_68_landmarks(remeshed, registered68):
+    face, truth, _, _ = remeshed
+    errors = relative_errors(registered68, truth)
     print(f"68 landmarks, {len(face.vertices)} vertices: median {100 * np.median(errors):.3f} %, "
           f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal")
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
-    assert registration.face.vertices.shape == (9409, 3)
+    assert registered68.face.vertices.shape == (9409, 3)
 
 
 def test_remeshed_human_with_8_landmarks(remeshed, reference):
@@ -70,11 +75,10 @@ def test_remeshed_human_with_8_landmarks(remeshed, reference):
     assert np.median(errors) <= 0.01
 
 
-def test_texture_transfers_through_the_remesh(remeshed, reference):
-    face, _, landmarks, texture = remeshed
-    registration = register(face, reference, landmarks=landmarks)
+def test_texture_transfers_through_the_remesh(remeshed, registered68):
+    texture = remeshed[3]
     mask = full_map().mask
-    error = np.abs(registration.face.texture.astype(int) - texture.astype(int))[mask].mean()
+    error = np.abs(registered68.face.texture.astype(int) - texture.astype(int))[mask].mean()
     print(f"texture transfer mean abs error {error:.2f}/255")
     assert error <= 4
 
@@ -125,6 +129,31 @@ def test_bad_landmark_layouts_are_refused(remeshed, reference):
         register(face, reference, landmarks=off)
     with pytest.raises(LandmarkError, match="no landmark"):
         register(face, reference, path="/nowhere/scan.obj")
+
+
+# iBUG-68 index of each landmark's mirror image (left and right swapped).
+MIRRORED = [16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17,
+            27, 28, 29, 30, 35, 34, 33, 32, 31, 45, 44, 43, 42, 47, 46, 39, 38, 37, 36, 41, 40,
+            54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55, 64, 63, 62, 61, 60, 67, 66, 65]
+
+
+def test_landmarks_on_the_wrong_features_are_refused(remeshed, reference):
+    face, _, landmarks, _ = remeshed
+    mirrored = {i: landmarks[MIRRORED[i]] for i in landmarks}
+    with pytest.raises(LandmarkError, match="face's layout.*mirrored"):
+        register(face, reference, landmarks=mirrored)
+
+
+def test_a_fit_that_does_not_find_a_face_is_refused(remeshed, reference):
+    """A torus passes every check on its own (one manifold surface, the landmarks on it and not
+    collinear, a face's layout); wrapping the face round it folds it over."""
+    _, _, landmarks, _ = remeshed
+    points = np.array([landmarks[i] for i in range(68)])
+    torus = trimesh.creation.torus(10.0, 4.0, 64, 32).apply_translation(points.mean(axis=0) - [0, 0, 6.0])
+    on_torus, _, _ = trimesh.proximity.closest_point(torus, points)
+    with pytest.raises(RegistrationError, match="did not settle on a face: it turned [0-9]+ % of the"):
+        register(facecore.Face(torus.vertices, torus.faces, name="torus.obj"), reference,
+                 landmarks=dict(enumerate(on_torus)))
 
 
 def test_tiny_and_degenerate_meshes_are_refused(reference):
