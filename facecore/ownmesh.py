@@ -22,7 +22,7 @@ the human's nose replaces a snout). Interpolated, that fold lands on the artist'
 triangles there, and the smoothing over the artist's edges, which reaches a few edges, reaches
 less than a millimetre where the triangles are that small: 10 triangles of the subdivided cartoon
 head turned at t = 0. Averaged over a fixed distance first, none did; the goblin's field folds
-over a larger area at t = 0 and two of its triangles still turned, which the last step undoes.
+over a larger area at t = 0 and 2–4 of its triangles still turned, which the last step undoes.
 
 An update is ``S⁴ (P (K d))`` and a pass over the triangles (``tools/bench_own_mesh.py``: 8.8 ms
 median for 49,910 vertices on the 2-core machine; eight smoothing steps without K took 13–14 ms

@@ -235,8 +235,7 @@ class _Surface:
         corners = mesh.vertices[mesh.faces]
         midpoints = 0.5 * (corners + np.roll(corners, -1, axis=1))
         self.samples = np.concatenate([corners.mean(axis=1)[:, None], midpoints, corners], axis=1).reshape(-1, 3)
-        self.triangles = np.repeat(np.arange(len(mesh.faces)), 7)
-        self.normals = mesh.face_normals[self.triangles]
+        self.normals = np.repeat(mesh.face_normals, 7, axis=0)
         self.tree = cKDTree(self.samples)
         self.size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
 
@@ -276,8 +275,8 @@ class NonRigidFit:
     a goblin's snout is the same problem lengthways. So input points near the ears and the nose
     that no reference vertex covers pull their nearest vertex there. Only there: elsewhere the
     same pull drags the face onto horns, hair or glasses (measured on the cartoon with two horns
-    on its forehead: its 95th percentile rose from 1.29 % to 1.59 %; with the pull limited to
-    the ears and nose horns change nothing).
+    on its forehead: pulled everywhere, its 95th percentile rose from 1.32 % to 1.59 %; pulled
+    at the ears and nose only, it is 1.29 % with or without the horns).
 
     Parameters
     ----------
@@ -345,8 +344,9 @@ class NonRigidFit:
             for _ in range(ITERATIONS_PER_STAGE):
                 current_normals = self.vertex_normals(current)
                 system.correspond(current, current_normals, tree, samples, normals, reach)
-                system.pull_uncovered(current, current_normals, near_points, near_normals, self.protruding,
-                                          COVER_EDGES * edge, reach)
+                system.pull_uncovered(
+                    current, current_normals, near_points, near_normals, self.protruding, COVER_EDGES * edge, reach
+                )
                 updated = start + system.solve(stiff, factor, start, current - start)
                 step = float(np.sqrt(((updated - current) ** 2).sum(axis=1).mean()))
                 current = updated
@@ -365,6 +365,8 @@ class NonRigidFit:
             radius = np.linalg.norm(start[core] - centre, axis=1).max() + reach
             near |= np.linalg.norm(samples - centre, axis=1) < radius
         index = np.flatnonzero(near)
+        if not len(index):
+            return samples[index], normals[index]
         cells = np.floor(samples[index] / (0.5 * edge)).astype(np.int64)
         cells -= cells.min(axis=0)
         span = cells.max(axis=0) + 1
@@ -455,7 +457,8 @@ class _PlaneSystem:
 def _protrusions(reference: Reference) -> tuple[list[np.ndarray], np.ndarray]:
     """The parts of the reference that stick out, which an input may have much larger: each ear
     (its vertices beyond ``EAR_CORE`` of the half-width, and every vertex within ``EAR_RADIUS``
-    of them) and the nose (every vertex within ``NOSE_RADIUS`` of its nine landmarks).
+    of the half-width from their centre) and the nose (every vertex within ``NOSE_RADIUS`` of the
+    half-width from its nine landmarks).
 
     Returns the vertices each part is found around, and the mask of all their vertices."""
     vertices = reference.vertices
@@ -540,7 +543,8 @@ def register(
     _check_layout(start[vertices], points, indices, label)
     if progress:
         progress(0.05, "aligned to the landmarks")
-    fitted, converged = _fit_for(reference).fit(start, surface, vertices, points, scale, progress)
+    stages = (lambda fraction, message: progress(0.05 + 0.85 * fraction, message)) if progress else None
+    fitted, converged = _fit_for(reference).fit(start, surface, vertices, points, scale, stages)
     _check_fit(start, fitted, reference.faces, label)
     closest, distance, nearest = surface.closest(fitted)
     barycentric = safe_barycentric(mesh.triangles[nearest], closest)

@@ -64,8 +64,8 @@ def non_degenerate(vertices, faces):
 def turned_and_torn(face, result, weights):
     """Newly turned non-degenerate triangles of ``result`` against the artist mesh ``face``, and
     the least and most an edge where the face region fades (``weights`` between 0 and 1) stretched:
-    a tear pulls such an edge long (without the smoothing over the artist's edges the demo faces'
-    reach 2.1–2.9× at t = 0); shrinking is the identity's own (the cartoon's big eyes going human)."""
+    a tear pulls such an edge long (without the smoothing over the artist's edges three of the four
+    test heads reach 2.1–2.9× at t = 0); shrinking is the identity's own (big eyes going human)."""
     import trimesh
 
     before = trimesh.Trimesh(face.vertices, face.faces, process=False)

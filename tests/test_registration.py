@@ -91,13 +91,13 @@ def test_similarity_recovers_a_known_transform():
     assert np.isclose(scale, 2.5) and np.allclose(found, rotation) and np.allclose(shift, [1, 2, 3])
 
 
-def test_sidecar_is_found_beside_the_mesh(remeshed, reference, tmp_path):
-    face, truth, landmarks, _ = remeshed
+def test_sidecar_is_found_beside_the_mesh(low_poly, reference, tmp_path):
+    face, truth, landmarks = low_poly
     mesh_path = tmp_path / "scan.obj"
     write_landmarks({i: landmarks[i] for i in range(0, 68, 3)}, sidecar_path(mesh_path))
     assert sidecar_path(mesh_path).name == "scan.landmarks.json"
     registration = register(face, reference, path=mesh_path)
-    assert np.median(relative_errors(registration, truth)) <= 0.01
+    assert np.median(relative_errors(registration, truth)) <= 0.02
 
 
 @pytest.mark.parametrize(
@@ -192,15 +192,20 @@ def test_holes_and_a_whole_scalp_do_not_derail_the_fit(remeshed, reference):
     assert np.median(errors) <= 0.005
 
 
-def test_low_poly_mesh_registers(reference):
+@pytest.fixture(scope="module")
+def low_poly(reference):
+    """A held-out human decimated to 900 triangles, with its 68 landmarks."""
     truth = held_out_human(reference, 6)
     low = trimesh.Trimesh(truth, reference.faces, process=False).simplify_quadric_decimation(face_count=900)
     landmarks = {i: truth[reference.landmarks[i]] for i in range(68)}
-    registration = register(facecore.Face(np.asarray(low.vertices), np.asarray(low.faces), name="low.obj"),
-                            reference, landmarks=landmarks)
-    errors = relative_errors(registration, truth)
-    print(f"low-poly ({len(low.vertices)} vertices): median {100 * np.median(errors):.3f} %")
-    assert len(low.vertices) < 600 and np.median(errors) <= 0.02
+    return facecore.Face(np.asarray(low.vertices), np.asarray(low.faces), name="low.obj"), truth, landmarks
+
+
+def test_low_poly_mesh_registers(low_poly, reference):
+    face, truth, landmarks = low_poly
+    errors = relative_errors(register(face, reference, landmarks=landmarks), truth)
+    print(f"low-poly ({len(face.vertices)} vertices): median {100 * np.median(errors):.3f} %")
+    assert len(face.vertices) < 600 and np.median(errors) <= 0.02
 
 
 def test_fragmented_and_non_manifold_meshes_are_refused(reference):

@@ -81,7 +81,8 @@ def main(repeats):
     amberg_error = np.linalg.norm(amberg - truth, axis=1) / diagonal
     print(f"input: {len(face.vertices)} vertices, {len(face.faces)} triangles, 68 landmarks; "
           f"schedule {len(STIFFNESS_SCHEDULE)} stages x {ITERATIONS_PER_STAGE} iterations")
-    print(f"embody register: median {np.median(ours):.2f} s (runs: {', '.join(f'{s:.2f}' for s in ours)}); "
+    print(f"embody register: median {np.median(ours):.2f} s, p90 {np.percentile(ours, 90):.2f} s "
+          f"(runs: {', '.join(f'{s:.2f}' for s in ours)}); "
           f"vertex error median {100 * np.median(error):.3f} %, p95 {100 * np.percentile(error, 95):.3f} %")
     print(f"trimesh nricp_amberg: {amberg_seconds:.2f} s; vertex error median {100 * np.median(amberg_error):.3f} %, "
           f"p95 {100 * np.percentile(amberg_error, 95):.3f} %")
