@@ -141,30 +141,20 @@ class FaceView(QtInteractor):
         texture.InterpolateOn()
         return texture
 
-    def update_face(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> None:
-        """Write new positions, normals (and texels) into the existing VTK arrays, then re-render."""
+    def update_face(self, vertices: np.ndarray | None, texture: np.ndarray | None = None) -> None:
+        """Write new positions and normals (unless ``vertices`` is None) and texels (if given) into
+        the existing VTK arrays, then re-render."""
         started = time.perf_counter()
-        self.mesh.points[:] = vertices
-        self.mesh.point_data["Normals"][:] = self._normals(vertices)
-        self.mesh.GetPoints().Modified()
-        self.mesh.GetPointData().GetNormals().Modified()
-        self.mesh.Modified()
+        if vertices is not None:
+            self.mesh.points[:] = vertices
+            self.mesh.point_data["Normals"][:] = self._normals(vertices)
+            self.mesh.GetPoints().Modified()
+            self.mesh.GetPointData().GetNormals().Modified()
+            self.mesh.Modified()
         if texture is not None and self.texture_buffer is not None:
             np.copyto(self.texture_buffer, texture[::-1])
             self._texture_array.Modified()
             self._texture_image.Modified()
-        written = time.perf_counter()
-        self.render()
-        self.timings = {"upload": written - started, "render": time.perf_counter() - written}
-
-    def update_texture(self, texture: np.ndarray) -> None:
-        """Write new texels into the owned texture buffer and re-render (the geometry stays)."""
-        if self.texture_buffer is None:
-            return
-        started = time.perf_counter()
-        np.copyto(self.texture_buffer, texture[::-1])
-        self._texture_array.Modified()
-        self._texture_image.Modified()
         written = time.perf_counter()
         self.render()
         self.timings = {"upload": written - started, "render": time.perf_counter() - written}

@@ -306,7 +306,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         if not self._texture_stale or self._pending is not None:
             return
         try:
-            self.result_view.update_texture(self._texture_at(self.threshold))
+            self.result_view.update_face(None, self._texture_at(self.threshold))
         except Exception as error:  # an exception escaping a Qt slot aborts the process
             self._error(error)
             return
