@@ -24,6 +24,7 @@ import numpy as np
 from facecore.blend import MODES, check_amount, check_threshold
 from facecore.errors import EmbodyError, SessionError
 from facecore.meshio import atomic_file
+from facecore.registration import LandmarkError, parse_landmarks
 
 FORMAT = 1
 SESSION_FILTER = "embody session (*.embody.json *.json);;All files (*)"
@@ -87,19 +88,10 @@ def write_session(session: Session, path: str | os.PathLike) -> Path:
 def _landmarks(entry, path: Path) -> dict[int, np.ndarray] | None:
     if entry is None:
         return None
-    points = entry.get("ibug68") if isinstance(entry, dict) else None
-    if not isinstance(points, dict):
-        raise SessionError('landmarks need an "ibug68" object of index: [x, y, z]', path)
-    landmarks = {}
-    for key, value in points.items():
-        try:
-            index, point = int(key), np.asarray(value, np.float64)
-        except (TypeError, ValueError):
-            raise SessionError(f"landmark {key!r} is not an index with [x, y, z]", path) from None
-        if not 0 <= index < 68 or point.shape != (3,) or not np.isfinite(point).all():
-            raise SessionError(f"landmark {key!r} must be an index 0-67 with a finite [x, y, z]", path)
-        landmarks[index] = point
-    return landmarks
+    try:
+        return parse_landmarks(entry, path)
+    except LandmarkError as error:
+        raise SessionError(error.problem, path) from None
 
 
 def _face_source(entry, role: str, folder: Path, path: Path) -> FaceSource | None:

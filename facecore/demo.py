@@ -154,6 +154,27 @@ def demo_faces() -> tuple[Face, Face]:
 DEMO_MESHES = ("cartoon", "goblin", "alien", "human")
 
 
+def cartoon_head(reference: Reference, eye_detail: int = 3) -> tuple[Face, dict[int, np.ndarray]]:
+    """The demo cartoon as an artist would bring it: its whole head (face, back of head, neck)
+    subdivided once, plus two eyeball spheres (icospheres of ``eye_detail`` subdivisions), with
+    its 68 landmarks. Its correspondence to the reference is known by construction."""
+    import trimesh
+
+    cartoon = sculpt_cartoon(reference)
+    head = reference.head_vertices.copy()
+    head[: len(cartoon)] = cartoon
+    vertices, faces = trimesh.remesh.subdivide(head, np.concatenate([reference.faces, reference.head_faces]))
+    parts = [trimesh.Trimesh(vertices, faces, process=False)]
+    marks = cartoon[reference.landmarks]
+    for eye in EYE_LANDMARKS:
+        ball = trimesh.creation.icosphere(eye_detail, radius=1.3)
+        ball.apply_translation(marks[list(eye)].mean(axis=0) - [0, 0, 1.2])
+        parts.append(ball)
+    mesh = trimesh.util.concatenate(parts)
+    face = Face(np.asarray(mesh.vertices), np.asarray(mesh.faces), name="cartoon-head.obj")
+    return face, {i: marks[i] for i in range(68)}
+
+
 def demo_mesh_path(name: str):
     """The shipped demo face ``name`` (one of ``DEMO_MESHES``) in a topology of its own, as a PLY
     with vertex colours and its ``.landmarks.json`` sidecar beside it."""

@@ -115,6 +115,17 @@ def read_landmarks(path: str | os.PathLike) -> dict[int, np.ndarray]:
         raise LandmarkError("landmark file not found", path) from None
     except (OSError, ValueError) as error:
         raise LandmarkError(f"landmark file is not valid JSON ({error})", path) from None
+    return parse_landmarks(data, path)
+
+
+def parse_landmarks(data, path=None) -> dict[int, np.ndarray]:
+    """Landmarks from the parsed JSON of a sidecar, ``{"ibug68": {"<0-67>": [x, y, z], ...}}``.
+
+    Raises
+    ------
+    LandmarkError
+        Not of that shape, with indices outside 0–67 or non-finite points.
+    """
     points = data.get("ibug68") if isinstance(data, dict) else None
     if not isinstance(points, dict):
         raise LandmarkError('landmark file needs an "ibug68" object of index: [x, y, z]', path)

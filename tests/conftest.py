@@ -81,22 +81,9 @@ def turned_and_torn(face, result, weights):
 def own_cartoon(reference):
     """The demo cartoon as an artist would bring it: its whole head (face, back of head, neck)
     re-triangulated, plus two eyeball spheres, with its 68 landmarks; and its registration."""
-    import trimesh
-
-    from facecore.demo import sculpt_cartoon
+    from facecore.demo import cartoon_head, sculpt_cartoon
     from facecore.registration import register
 
-    cartoon = sculpt_cartoon(reference)
-    head = reference.head_vertices.copy()
-    head[: len(cartoon)] = cartoon
-    vertices, faces = trimesh.remesh.subdivide(head, np.concatenate([reference.faces, reference.head_faces]))
-    parts = [trimesh.Trimesh(vertices, faces, process=False)]
-    marks = cartoon[reference.landmarks]
-    for eye in (range(36, 42), range(42, 48)):
-        ball = trimesh.creation.icosphere(3, radius=1.3)
-        ball.apply_translation(marks[list(eye)].mean(axis=0) - [0, 0, 1.2])
-        parts.append(ball)
-    mesh = trimesh.util.concatenate(parts)
-    face = facecore.Face(np.asarray(mesh.vertices), np.asarray(mesh.faces), name="cartoon-head.obj")
-    registration = register(face, reference, landmarks={i: marks[i] for i in range(68)})
-    return face, registration, cartoon
+    face, landmarks = cartoon_head(reference)
+    registration = register(face, reference, landmarks=landmarks)
+    return face, registration, sculpt_cartoon(reference)

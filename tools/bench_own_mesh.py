@@ -17,24 +17,8 @@ import numpy as np
 import trimesh
 
 import facecore
-from facecore.demo import EYE_LANDMARKS, sculpt_cartoon
+from facecore.demo import cartoon_head
 from facecore.model import build_model, load_model
-
-
-def cartoon_head(reference):
-    cartoon = sculpt_cartoon(reference)
-    head = reference.head_vertices.copy()
-    head[: len(cartoon)] = cartoon
-    vertices, faces = trimesh.remesh.subdivide(head, np.concatenate([reference.faces, reference.head_faces]))
-    parts = [trimesh.Trimesh(vertices, faces, process=False)]
-    marks = cartoon[reference.landmarks]
-    for eye in EYE_LANDMARKS:
-        ball = trimesh.creation.icosphere(4, radius=1.3)
-        ball.apply_translation(marks[list(eye)].mean(axis=0) - [0, 0, 1.2])
-        parts.append(ball)
-    mesh = trimesh.util.concatenate(parts)
-    face = facecore.Face(np.asarray(mesh.vertices), np.asarray(mesh.faces), name="cartoon head")
-    return face, {i: marks[i] for i in range(68)}
 
 
 def turned_and_torn(face, result, weights):
@@ -57,7 +41,7 @@ def main():
     args = parser.parse_args()
     reference = facecore.load_reference()
     model = load_model(args.model) if args.model else build_model(100)
-    face, landmarks = cartoon_head(reference)
+    face, landmarks = cartoon_head(reference, eye_detail=4)
     blend = facecore.IdentityBlend(model, facecore.demo_faces()[0], facecore.register(face, reference, landmarks=landmarks))
     positions = np.linspace(0.0, 1.0, 41)
     blend.own_vertices_at(0.5)
