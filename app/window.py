@@ -84,7 +84,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         super().__init__()
         self.setWindowTitle("embody")
         self.resize(1500, 680)
-        self.setAcceptDrops(False)
         self.model, self.human, self.artistic = model, human, artistic
         self.sources: dict[str, FaceSource | None] = {"human": None, "artistic": None, **(sources or {})}
         self.mode, self.human_hue = "ie", 0.0
@@ -124,7 +123,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self._link_cameras()
 
         self._pending: float | None = None
-        self._pending_since: float | None = None
         self._updating = False
         self._settle = QtCore.QTimer(self)
         self._settle.setSingleShot(True)
@@ -246,8 +244,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         return self.task is not None or self.picker is not None
 
     def _on_slider(self, value: int) -> None:
-        if self._pending is None:
-            self._pending_since = time.perf_counter()
         # The label follows with the result (``_show_status``): a label repainted on its own
         # makes Qt compose the whole window once more before the update, 15-20 ms in software.
         self._pending = value / SLIDER_STEPS
@@ -276,7 +272,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
     def _apply(self, t: float) -> None:
         self._pending = None
-        since = self._pending_since
         preview = self.drag_preview and self.slider.isSliderDown()
         try:
             started = time.perf_counter()
@@ -293,8 +288,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self._texture_stale = preview
         if preview:
             self._settle.start()
-        self.last_update = {"waited": started - since, "core": solved - started, "preview": preview,
-                            **self.result_view.timings}
+        self.last_update = {"core": solved - started, **self.result_view.timings}
         self._show_status(t)
 
     def _on_release(self) -> None:
