@@ -7,6 +7,7 @@ Every deliberate error becomes one line on stderr and a non-zero exit, never a t
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -289,11 +290,24 @@ def _command_screenshot(args) -> int:
     return 0
 
 
+def _end_start_up() -> None:
+    """Collect garbage again if ``entry`` paused it, leaving out what the start made."""
+    if not gc.isenabled():
+        gc.freeze()
+        gc.enable()
+
+
 def _command_app(args) -> int:
     _require_display("the embody window")
-    from app.window import run
+    from app.window import open_window, run_until_closed
 
-    return run(human=args.human, artistic=args.artistic, threshold=args.threshold)
+    window = open_window(args.human, args.artistic, args.threshold, args.model)
+    _end_start_up()
+    if args.time_open:
+        from app.latency import report_open
+
+        return report_open(window)
+    return run_until_closed()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -393,18 +407,40 @@ def build_parser() -> argparse.ArgumentParser:
     window.add_argument("--human", metavar="MESH")
     window.add_argument("--artistic", metavar="MESH")
     window.add_argument("-t", "--threshold", type=float, default=0.5)
+    window.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    window.add_argument("--time-open", action="store_true",
+                        help="print the seconds from process start until every viewport has drawn, then quit")
     window.set_defaults(run=_command_app)
     return parser
+
+
+def entry() -> int:
+    """The ``embody`` process: ``main`` with garbage collection paused while it starts.
+
+    A start imports and builds some 330,000 long-lived objects, and the collector's passes over
+    them as they grow cost 0.4 s of opening the window. Collection waits until the start is over
+    (the window shown, or the command about to run) and then leaves those objects out for good
+    (``gc.freeze``): the few thousand the start dropped in cycles stay, and no full collection
+    over all of them (0.2 s) can pause a slider drag later.
+    """
+    gc.disable()
+    try:
+        return main()
+    finally:
+        gc.enable()
 
 
 def main(argv: list[str] | None = None) -> int:
     from facecore.errors import EmbodyError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        args = parser.parse_args(["app", *(argv or [])])
-    args.argv = list(sys.argv[1:] if argv is None else argv)
+    given = list(sys.argv[1:] if argv is None else argv)
+    # No command is the window's: ``embody --human face.obj`` is ``embody app --human face.obj``.
+    window = not given or (given[0].startswith("-") and given[0] not in ("-h", "--help"))
+    args = parser.parse_args(["app", *given] if window else given)
+    args.argv = given
+    if args.run is not _command_app:
+        _end_start_up()
     try:
         return args.run(args)
     except EmbodyError as error:
@@ -421,4 +457,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -4,8 +4,8 @@ A drag is simulated by setting the slider as Qt would while the user drags (the 
 down, one step at a time) and letting the event loop run until the result is on screen: the
 core solves, the arrays are written (upload), VTK renders into the viewport's framebuffer, and
 Qt paints (the viewport's blit, the slider, the label and the status bar, composed into the
-window). Opening is timed in a fresh process, from its start until the
-window has been shown and rendered, with the model already cached.
+window). Opening is ``embody app --time-open`` in a fresh process: from its start until every
+viewport has drawn what showing the window asked for, with the model already cached.
 """
 
 from __future__ import annotations
@@ -15,11 +15,10 @@ import sys
 import time
 
 import numpy as np
-from PySide6 import QtWidgets
-
 import facecore
 
-from .window import SLIDER_STEPS, EmbodyWindow
+from .window import SLIDER_STEPS, EmbodyWindow  # isort: skip  (before Qt: see window.py)
+from PySide6 import QtCore, QtWidgets  # isort: skip
 
 STAGES = ("core", "upload", "render", "paint", "total")
 OPENED = "window-open-seconds"
@@ -61,46 +60,49 @@ def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10, preview:
     return {stage: _stats(values) for stage, values in samples.items()}
 
 
-def open_and_report(model_path: str | None = None) -> None:
-    """Open the window on the demo faces, render it once, print the seconds since process start, close."""
-    from .window import _model_with_progress
-
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
-    human, artistic = facecore.demo_faces()
-    window = EmbodyWindow(model, human, artistic, 0.5)
-    window.show()
-    app.processEvents()
+def report_open(window: EmbodyWindow) -> int:
+    """Run the event loop of a just-shown window until every viewport has drawn (the frames
+    its showing asked for), print the seconds since process start, close it; exit code 0."""
+    app = QtWidgets.QApplication.instance()
+    framed = set()
     for view in window.views:
-        view.render()
-    app.processEvents()
-    print(f"{OPENED} {time.time() - _process_start():.3f}", flush=True)
+        view.ren_win.AddObserver("EndEvent", lambda *_, view=view: framed.add(view))
+    while len(framed) < len(window.views):
+        app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.WaitForMoreEvents, 50)
+    app.processEvents()  # the blit of the last frame, and its window composition
+    print(f"{OPENED} {_seconds_since_process_start():.3f}", flush=True)
     window.close()
+    return 0
 
 
-def _process_start() -> float:
-    """This process's start time (seconds since the epoch), from /proc on Linux."""
+def _seconds_since_process_start() -> float:
+    """Seconds since this process started, from /proc on Linux.
+
+    Both readings count from boot on the same clock; /proc/stat's boot time is whole seconds, so
+    subtracting the start from it would add up to a second.
+    """
     import os
 
-    ticks = os.sysconf("SC_CLK_TCK")
     with open("/proc/self/stat") as stream:
         start_ticks = int(stream.read().rsplit(")", 1)[1].split()[19])
-    with open("/proc/stat") as stream:
-        boot = next(float(line.split()[1]) for line in stream if line.startswith("btime"))
-    return boot + start_ticks / ticks
+    with open("/proc/uptime") as stream:
+        uptime = float(stream.read().split()[0])
+    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
-def open_seconds(model_path: str | None = None, runs: int = 3) -> dict[str, float]:
-    """Median and worst seconds from process start to a shown, rendered window, over ``runs`` processes."""
-    code = f"from app.latency import open_and_report; open_and_report({model_path!r})"
+def open_seconds(runs: int = 5) -> dict[str, float]:
+    """Median, p90 and worst seconds from process start to a shown, rendered window, over ``runs``
+    processes of ``embody app --time-open`` on the cached default model."""
     times = []
     for _ in range(runs):
-        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+        result = subprocess.run([sys.executable, "-m", "app.cli", "app", "--time-open"],
+                                capture_output=True, text=True, timeout=300)
         line = next((line for line in result.stdout.splitlines() if line.startswith(OPENED)), None)
         if result.returncode != 0 or line is None:
             raise facecore.EmbodyError(f"the window did not open: {result.stderr.strip().splitlines()[-1:]}")
         times.append(float(line.split()[1]))
-    return {"median_s": float(np.median(times)), "max_s": float(np.max(times)), "runs": runs}
+    return {"median_s": float(np.median(times)), "p90_s": float(np.percentile(times, 90)),
+            "max_s": float(np.max(times)), "runs": runs, "seconds": times}
 
 
 def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: str | None = "goblin") -> dict:
@@ -131,7 +133,7 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
                                   "preview_rounds": [drag_latency(window, preview=True) for _ in range(rounds)]}
     finally:
         window.close()
-    report["open"] = open_seconds(model_path)
+    report["open"] = open_seconds()
     return report
 
 
@@ -154,5 +156,5 @@ def format_window_report(report: dict) -> str:
         rows("  same, geometry-only preview while the slider is held", own["preview_rounds"])
     opened = report["open"]
     lines.append(f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "
-                 f"max {opened['max_s']:.2f} s over {opened['runs']} runs")
+                 f"p90 {opened['p90_s']:.2f} s, max {opened['max_s']:.2f} s over {opened['runs']} runs")
     return "\n".join(lines)

@@ -18,14 +18,14 @@ import numpy as np
 
 # Everything big is imported before Qt on purpose: once PySide6 is loaded it reads the source of
 # every module imported after it (its __feature__ check), which cost about a second at start.
+# pyvista loads its plotting package (and matplotlib) lazily, so it is named here.
 import facecore  # isort: skip
-import pyvista  # noqa: F401  isort: skip
+import pyvista.plotting  # noqa: F401  isort: skip
 from facecore.errors import CancelledError  # isort: skip
 from facecore.reference import is_reference_topology  # isort: skip
 from facecore.registration import sidecar_landmarks, sidecar_path  # isort: skip
 from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
-from .picker import LandmarkPicker
 from .session import SESSION_FILTER, FaceSource, Session, read_session, write_session
 from .tasks import BackgroundTask
 from .views import FaceView, titled
@@ -91,7 +91,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.settings = settings if settings is not None else QtCore.QSettings("embody", "embody")
         self.undo_stack = QtGui.QUndoStack(self)
         self.task: BackgroundTask | None = None
-        self.picker: LandmarkPicker | None = None
+        self.picker = None
         self.progress_dialog: QtWidgets.QProgressDialog | None = None
         self.last_update: dict[str, float] = {}
         self.drag_preview = True
@@ -406,6 +406,8 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         return True
 
     def _pick_landmarks(self, role: str, face: facecore.Face, path) -> bool:
+        from .picker import LandmarkPicker  # with trimesh, which the default start does without
+
         self.picker = LandmarkPicker(face, self.model.reference, path, self)
 
         def finished(result: int) -> None:
@@ -659,6 +661,24 @@ def _grab(window: QtWidgets.QWidget) -> np.ndarray:
     return pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
 
 
+def open_window(human: str | None = None, artistic: str | None = None, threshold: float = 0.5,
+                model_path: str | None = None) -> EmbodyWindow:
+    """Show the window on the given mesh files (the demo faces for what is not given), with the
+    model from ``model_path`` or the cached default (built behind a progress dialog the first time)."""
+    facecore.blend.check_threshold(threshold)
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
+    human_face, artistic_face, sources = _faces(human, artistic, model)
+    window = EmbodyWindow(model, human_face, artistic_face, threshold, sources=sources)
+    window.show()
+    return window
+
+
+def run_until_closed() -> int:
+    """Run the event loop until the last window closes; the exit code."""
+    return QtWidgets.QApplication.instance().exec()
+
+
 def screenshot(path, human: str | None = None, artistic: str | None = None, threshold: float = 0.5,
                model_path: str | None = None) -> Path:
     """Open the window on an X display, render it and save it as a PNG (atomically)."""
@@ -666,12 +686,9 @@ def screenshot(path, human: str | None = None, artistic: str | None = None, thre
 
     facecore.blend.check_threshold(threshold)
     facecore.meshio.check_output_path(Path(path).with_suffix(".obj"))
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
-    human_face, artistic_face, sources = _faces(human, artistic, model)
-    window = EmbodyWindow(model, human_face, artistic_face, threshold, sources=sources)
+    window = open_window(human, artistic, threshold, model_path)
+    app = QtWidgets.QApplication.instance()
     try:
-        window.show()
         for _ in range(10):
             app.processEvents()
         for view in window.views:
@@ -680,14 +697,3 @@ def screenshot(path, human: str | None = None, artistic: str | None = None, thre
     finally:
         window.close()
     return save_png(rgb, path)
-
-
-def run(human: str | None = None, artistic: str | None = None, threshold: float = 0.5) -> int:
-    """Open the window (on the demo faces for what is not given) and run until it closes."""
-    facecore.blend.check_threshold(threshold)
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    model = _model_with_progress(app)
-    human_face, artistic_face, sources = _faces(human, artistic, model)
-    window = EmbodyWindow(model, human_face, artistic_face, threshold, sources=sources)
-    window.show()
-    return app.exec()

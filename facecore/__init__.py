@@ -10,6 +10,7 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 >>> facecore.save_obj(result, "character.obj")
 """
 
+from . import jit  # noqa: F401  (numba's configuration, before any kernel runs)  isort: skip
 from .blend import MODES, IdentityBlend, Selection
 from .demo import demo_faces
 from .errors import (

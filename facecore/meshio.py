@@ -6,6 +6,9 @@ for the next face with the same ones, so a crowd of characters on one mesh forma
 vertices. The PNG is filter type 0 rows through zlib, whose level is the caller's choice; with
 the optional ``isal`` package (the ``fast`` extra) levels 0–3 go through ISA-L's deflate, which
 writes the same format about five times faster (docs/crowd.md).
+
+trimesh is imported by the reader, not at the top: with the SciPy modules and networkx it pulls
+in it costs 0.6 s, and the window's default start reads no mesh file.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from .errors import MeshFileError, NonFiniteError, OutputError
 
@@ -77,7 +79,9 @@ def _texture_image(visual) -> np.ndarray | None:
     return np.asarray(image.convert("RGB"), dtype=np.uint8)
 
 
-def _as_single_mesh(loaded, path: Path) -> trimesh.Trimesh:
+def _as_single_mesh(loaded, path: Path) -> "trimesh.Trimesh":
+    import trimesh
+
     if isinstance(loaded, trimesh.Scene):
         meshes = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
         if not meshes:
@@ -107,6 +111,8 @@ def load_face(path: str | os.PathLike) -> Face:
     NonFiniteError
         Coordinates or UVs with NaN or infinity.
     """
+    import trimesh
+
     path = Path(path)
     if not path.exists():
         raise MeshFileError("file not found", path)

@@ -19,7 +19,6 @@ import numpy as np
 import platformdirs
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-import trimesh
 from threadpoolctl import threadpool_limits
 
 from .dataset import DATASET_SEED, folder_faces, sample_humans
@@ -49,12 +48,19 @@ def _no_progress(fraction: float, message: str) -> None:
 
 
 def triangle_laplacian(faces: np.ndarray) -> sp.csr_matrix:
-    """Graph Laplacian (T, T) of triangles sharing an edge."""
-    pairs = trimesh.graph.face_adjacency(faces)
+    """Graph Laplacian (T, T) of triangles sharing an edge.
+
+    Two triangles share an edge where they share two vertices: the product of the
+    triangle–vertex incidence with its transpose counts the shared vertices. (It is read at every
+    start, where trimesh's ``face_adjacency`` would cost trimesh's import.)
+    """
     count = len(faces)
-    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    adjacency = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(count, count))
+    incidence = sp.csr_matrix(
+        (np.ones(faces.size), (np.repeat(np.arange(count), 3), np.ravel(faces))), shape=(count, int(np.max(faces)) + 1)
+    )
+    shared = (incidence @ incidence.T).tocoo()
+    edge = shared.data == 2
+    adjacency = sp.csr_matrix((np.ones(int(edge.sum())), (shared.row[edge], shared.col[edge])), shape=(count, count))
     return (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
 
 

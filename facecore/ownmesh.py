@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.sparse as sp
-import trimesh
 
 from .meshio import Face
 from .registration import safe_barycentric
@@ -299,6 +298,8 @@ class OwnMeshTransfer:
             The texture space's working resolution: with it, and an image texture on the artist
             mesh, the texture change is carried into the artist's own UV layout too.
         """
+        import trimesh  # here, not at the top: the window's default start has no own mesh
+
         surface = trimesh.Trimesh(registered.vertices, registered.faces, process=False)
         closest, distance, triangles = trimesh.proximity.closest_point(surface, mesh.vertices)
         bary = safe_barycentric(surface.triangles[triangles], closest)

@@ -12,6 +12,9 @@
 Why not ``trimesh.registration.nricp_amberg``: it rebuilds and re-solves its whole system every
 iteration. Here what stays fixed through a stage — the stiffness and the landmark weights — is
 factored once per stage and preconditions a few conjugate-gradient steps per iteration.
+
+trimesh and SciPy's k-d tree are imported where a fit uses them: the window's default start
+imports this module (for sidecars and sessions) but fits nothing, and they cost 0.6 s.
 """
 
 from __future__ import annotations
@@ -24,8 +27,6 @@ from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
-import trimesh
-from scipy.spatial import cKDTree
 
 from .errors import InputError
 from .meshio import Face, atomic_file
@@ -208,7 +209,9 @@ MAIN_PART_SHARE = 0.5
 FOLDED_SHARE = 0.02
 
 
-def _check_mesh(face: Face, path) -> trimesh.Trimesh:
+def _check_mesh(face: Face, path) -> "trimesh.Trimesh":
+    import trimesh
+
     mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)
     if len(face.vertices) < 50 or len(face.faces) < 50:
         raise RegistrationError(f"mesh has only {len(face.vertices)} vertices; too small to be a face", path)
@@ -241,7 +244,9 @@ class _Surface:
     mesh : trimesh.Trimesh
     """
 
-    def __init__(self, mesh: trimesh.Trimesh):
+    def __init__(self, mesh: "trimesh.Trimesh"):
+        from scipy.spatial import cKDTree
+
         self.mesh = mesh
         corners = mesh.vertices[mesh.faces]
         midpoints = 0.5 * (corners + np.roll(corners, -1, axis=1))
@@ -252,6 +257,8 @@ class _Surface:
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points on the surface (n, 3), their distances (n,) and triangles (n,) int64."""
+        import trimesh
+
         closest, distance, triangles = trimesh.proximity.closest_point(self.mesh, points)
         return closest, distance, triangles.astype(np.int64)
 
@@ -295,6 +302,8 @@ class NonRigidFit:
     """
 
     def __init__(self, reference: Reference):
+        import trimesh
+
         self.reference = reference
         surface = trimesh.Trimesh(reference.vertices, reference.faces, process=False)
         edges = surface.edges_unique
@@ -420,6 +429,8 @@ class _PlaneSystem:
     def pull_uncovered(self, current, current_normals, points, point_normals, pullable, cover, reach):
         """Input points farther than ``cover`` from every reference vertex pull their nearest
         vertex when it is ``pullable`` and faces the same way; it goes to their mean."""
+        from scipy.spatial import cKDTree
+
         if not len(points):
             return
         distance, nearest = cKDTree(current).query(points, distance_upper_bound=reach)
@@ -472,6 +483,8 @@ def _protrusions(reference: Reference) -> tuple[list[np.ndarray], np.ndarray]:
     half-width from its nine landmarks).
 
     Returns the vertices each part is found around, and the mask of all their vertices."""
+    from scipy.spatial import cKDTree
+
     vertices = reference.vertices
     width = np.abs(vertices[:, 0]).max()
     cores, region = [], np.zeros(len(vertices), bool)
@@ -488,6 +501,8 @@ def _protrusions(reference: Reference) -> tuple[list[np.ndarray], np.ndarray]:
 def safe_barycentric(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Barycentric coordinates (n, 3) of points in triangles (n, 3, 3), clipped to the triangle;
     a degenerate triangle gives its corner nearest to the point."""
+    import trimesh
+
     with np.errstate(divide="ignore", invalid="ignore"):
         bary = trimesh.triangles.points_to_barycentric(triangles, points)
     bad = ~np.isfinite(bary).all(axis=1)
@@ -622,7 +637,7 @@ def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarra
     return np.where(snapped[:, None], closest, fitted)
 
 
-def transfer_texture(face: Face, mesh: trimesh.Trimesh, triangles: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:
+def transfer_texture(face: Face, mesh: "trimesh.Trimesh", triangles: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:
     """The input's colour in the reference UV layout (1024², padded), through the correspondence.
 
     Each reference vertex knows its point on the input (triangle, barycentric). Vertex colours

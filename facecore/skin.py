@@ -15,10 +15,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-import scipy.ndimage as ndi
-from scipy.spatial import cKDTree
 from skimage.color import lab2rgb, rgb2hsv
-from skimage.measure import points_in_poly
 
 from .texture import TexelMap, pad_outside
 
@@ -111,6 +108,8 @@ def _blob(points: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
 
 def _noise(texel_map: TexelMap, rng: np.random.Generator, scale_uv: float) -> np.ndarray:
     """Smooth unit-variance noise at a feature size of ``scale_uv`` (fraction of the UV tile)."""
+    import scipy.ndimage as ndi  # imported by what makes skins, not at every start
+
     field = ndi.gaussian_filter(rng.standard_normal((texel_map.size, texel_map.size)), scale_uv * texel_map.size)
     field = field.ravel()[texel_map.texels]
     return (field - field.mean()) / max(field.std(), 1e-12)
@@ -136,6 +135,8 @@ def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMa
         sRGB in [0, 1].
     traits : SkinTraits
     """
+    from skimage.measure import points_in_poly  # imported by what makes skins, not at every start
+
     rng = np.random.default_rng(seed)
     traits = SkinTraits.draw(rng)
     points = texel_map.interpolate(vertices)
@@ -204,6 +205,8 @@ def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMa
         if len(region):
             spots = points[rng.choice(region, size=min(traits.freckles, len(region)), replace=False)]
             radii = rng.uniform(0.06, 0.14, len(spots)) * unit
+            from scipy.spatial import cKDTree  # here: a start that makes no skin skips its import
+
             distance, nearest = cKDTree(spots).query(points[region], distance_upper_bound=4 * radii.max())
             found = np.isfinite(distance)
             freckle = np.zeros(len(points))

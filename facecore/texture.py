@@ -15,25 +15,16 @@ with n = 5, 3, 1 for R, G, B; k is computed once per artistic face (and human-hu
 from __future__ import annotations
 
 import functools
-import os
 import threading
 from dataclasses import dataclass
 
 import numba
 import numpy as np
-import scipy.ndimage as ndi
 import scipy.sparse as sp
 from skimage.color import hsv2rgb, rgb2hsv
 
 from .solve import CholeskyFactor
 from .spaces import dot_rows
-
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    # GNU OpenMP, numba's default choice here, is not fork-safe: numba terminates any child forked
-    # from a process that has run a parallel kernel, and the crowd forks its workers (crowd.py).
-    # "forksafe" takes TBB when installed, else the workqueue layer: on this shared 2-core machine
-    # the 1024² synthesis took 10.5 ms median with it against 16.5 ms with OpenMP (docs/crowd.md).
-    numba.config.THREADING_LAYER = "forksafe"
 
 # The workqueue layer aborts the process when two threads launch parallel kernels at once (the
 # app prepares faces in a worker thread while the GUI thread updates): they take turns.
@@ -143,6 +134,8 @@ class TexelMap:
 def pad_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Fill texels outside ``mask`` with the nearest texel inside it, so filtering at UV borders
     and seams never picks up the background."""
+    import scipy.ndimage as ndi  # here: a start on the demo faces pads nothing, and it costs 0.15 s
+
     _, (rows, cols) = ndi.distance_transform_edt(~mask, return_indices=True)
     return image[rows, cols]
 
@@ -188,11 +181,30 @@ def to_rgb(hsv: np.ndarray) -> np.ndarray:
     return np.clip(np.round(hsv2rgb(np.clip(hsv, 0, 1)) * 255), 0, 255).astype(np.uint8)
 
 
+@numba.njit(cache=True)
+def _hue_coefficients(hue, out):
+    for i in range(hue.shape[0]):
+        sector = hue[i] * np.float32(6.0)
+        for c, offset in enumerate((np.float32(5.0), np.float32(3.0), np.float32(1.0))):
+            m = offset + sector
+            # For hues in [0, 1], m is in [1, 11]: m − 6 is exact there (Sterbenz), as mod is.
+            if m >= np.float32(6.0) and m < np.float32(12.0):
+                m -= np.float32(6.0)
+            elif m < np.float32(0.0) or m >= np.float32(6.0):
+                m = np.mod(m, np.float32(6.0))
+            out[i, c] = min(max(min(m, np.float32(4.0) - m), np.float32(0.0)), np.float32(1.0))
+    return out
+
+
 def hue_coefficients(hue: np.ndarray) -> np.ndarray:
-    """k_c(H) for R, G, B: (..., 3) float32, with each channel = V · (1 − S · k_c)."""
-    sector = np.asarray(hue, np.float32)[..., None] * np.float32(6.0)
-    m = np.mod(np.array([5.0, 3.0, 1.0], np.float32) + sector, np.float32(6.0))
-    return np.clip(np.minimum(m, np.float32(4.0) - m), np.float32(0.0), np.float32(1.0))
+    """k_c(H) for R, G, B: (..., 3) float32, with each channel = V · (1 − S · k_c).
+
+    One pass in a kernel: numpy's float32 ``mod`` and the temporaries took 0.1 s per 1024² hue,
+    paid at every start and every change of the hue control.
+    """
+    hue = np.asarray(hue, np.float32)
+    flat = np.ascontiguousarray(hue).reshape(-1)
+    return _hue_coefficients(flat, np.empty((flat.size, 3), np.float32)).reshape(hue.shape + (3,))
 
 
 def blend_hue(artistic: np.ndarray, human: np.ndarray, amount: float) -> np.ndarray:
@@ -203,10 +215,10 @@ def blend_hue(artistic: np.ndarray, human: np.ndarray, amount: float) -> np.ndar
 
 def resize_texture(image: np.ndarray, size: int) -> np.ndarray:
     """An RGB image resized to ``size × size`` by area averaging (down) or bilinear (up)."""
-    from skimage.transform import resize
-
     if image.shape[:2] == (size, size):
         return np.asarray(image)
+    from skimage.transform import resize  # after the common case: its import costs 0.14 s
+
     scaled = resize(image, (size, size), order=1, anti_aliasing=image.shape[0] > size, preserve_range=True)
     return np.clip(np.round(scaled), 0, 255).astype(np.uint8)
 
@@ -343,10 +355,12 @@ def reference_layout_texture(face, reference) -> np.ndarray | None:
     From its image texture (resampled through its own UVs when they differ from the
     reference's) or from its vertex colours; ``None`` for a face with neither.
     """
+    if face.texture is not None and face.uv is not None and np.allclose(face.uv, reference.uv, atol=1e-6):
+        return resize_texture(face.texture[..., :3], TEXTURE_SIZE)
     layout = full_map()
     if face.texture is not None and face.uv is not None:
-        if np.allclose(face.uv, reference.uv, atol=1e-6):
-            return resize_texture(face.texture[..., :3], TEXTURE_SIZE)
+        import scipy.ndimage as ndi
+
         uv = layout.interpolate(face.uv)
         height, width = face.texture.shape[:2]
         rows = (1.0 - uv[:, 1]) * height - 0.5

@@ -5,7 +5,7 @@ import facecore
 from facecore.dataset import HELD_OUT_SEED_BASE, DATASET_SEED, held_out_human, sample_humans
 from facecore.errors import DatasetError, ModelError
 from facecore.meshio import save_obj
-from facecore.model import cache_path, load_model, read_model, save_model
+from facecore.model import cache_path, load_model, read_model, save_model, triangle_laplacian
 
 from conftest import diagonal
 
@@ -14,6 +14,19 @@ def test_average_is_the_mean_of_the_dataset_not_the_neutral(model, reference):
     faces = sample_humans(reference, model.n_faces, DATASET_SEED)
     assert np.allclose(model.average, faces.mean(axis=0))
     assert np.abs(model.average - reference.vertices).max() > 0.01
+
+
+def test_triangle_laplacian_joins_the_triangles_trimesh_finds_adjacent(reference):
+    import trimesh
+
+    laplacian = triangle_laplacian(reference.faces)
+    pairs = trimesh.graph.face_adjacency(reference.faces)
+    off_diagonal = laplacian.tolil()
+    off_diagonal.setdiag(0)
+    rows, cols = off_diagonal.tocsr().nonzero()
+    assert {tuple(pair) for pair in np.sort(np.stack([rows, cols], 1), 1)} == {tuple(pair) for pair in np.sort(pairs, 1)}
+    assert np.allclose(laplacian.sum(axis=1), 0)
+    assert laplacian.diagonal().max() == 3
 
 
 def test_held_out_seeds_are_disjoint_from_the_dataset(reference):

@@ -52,6 +52,16 @@ def test_fixed_hue_formula_is_hsv_to_rgb():
     assert np.allclose(formula, expected, atol=1e-6)
 
 
+def test_hue_coefficients_equal_the_float32_formula_at_every_hue():
+    hue = np.concatenate([np.random.default_rng(2).random(99_995), [0.0, 1 / 6, 0.5, np.nextafter(1, 0), 1.0, -0.25, 1.75]])
+    hue = hue.astype(np.float32)
+    m = np.mod(np.array([5.0, 3.0, 1.0], np.float32) + hue[:, None] * np.float32(6.0), np.float32(6.0))
+    expected = np.clip(np.minimum(m, np.float32(4.0) - m), np.float32(0.0), np.float32(1.0))
+    got = hue_coefficients(hue.reshape(-1, 7))
+    assert got.dtype == np.float32 and got.shape == (len(hue) // 7, 7, 3)
+    assert np.array_equal(got.reshape(-1, 3), expected)
+
+
 def test_synthesis_without_change_reproduces_the_texture():
     rgb = np.random.default_rng(1).integers(0, 256, (128, 128, 3), dtype=np.uint8)
     hsv = to_hsv(rgb)

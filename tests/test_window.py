@@ -91,6 +91,29 @@ def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tm
     assert skin_green.mean() > 0.05  # the cartoon's green skin is rendered, not an empty window
 
 
+def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_file):
+    """The default start, through the console entry, in a fresh process: the window opens on the
+    demo faces, every viewport draws, and the start leaves out what it needs only later."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from app.cli import entry\n"
+            f"sys.argv = ['embody', '--model', {str(model_file)!r}, '--time-open']\n"
+            "code = entry()\n"
+            "import gc\n"
+            "print('later', sorted(m for m in ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'cffi', 'app.picker')"
+            " if m in sys.modules))\n"
+            "print('gc', gc.isenabled(), gc.get_freeze_count() > 100_000)\n"
+            "sys.exit(code)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
+    assert 0 < float(lines["window-open-seconds"]) < 300
+    assert lines["later"] == "[]"
+    assert lines["gc"] == "True True"
+
+
 def test_opening_a_corrupt_file_shows_an_error_and_keeps_the_face(window, tmp_path, monkeypatch):
     from PySide6 import QtWidgets
 
