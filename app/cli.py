@@ -300,7 +300,10 @@ def _end_start_up() -> None:
 def _command_app(args) -> int:
     _require_display("the embody window")
     from app.window import open_window, run_until_closed
+    from facecore.model import default_model_path
 
+    if args.model is None and not default_model_path().exists():
+        _end_start_up()  # a first start builds the model, for about 40 s: collect while it does
     window = open_window(args.human, args.artistic, args.threshold, args.model)
     _end_start_up()
     if args.time_open:

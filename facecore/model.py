@@ -292,6 +292,11 @@ def cache_path(key: str, folder: Path | None = None) -> Path:
     return (folder or default_cache_dir()) / f"model-v{MODEL_FORMAT}-{key[:20]}.npz"
 
 
+def default_model_path(n_faces: int = DEFAULT_FACES) -> Path:
+    """Where ``load_model()`` caches the model of ``n_faces`` sampled humans, built or not."""
+    return cache_path(_inputs_key(load_reference(), n_faces, DATASET_SEED, None))
+
+
 def save_model(model: FaceModel, path: str | Path) -> Path:
     """Write a model to an ``.npz`` (no pickle), atomically."""
     path = Path(path)

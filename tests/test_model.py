@@ -5,7 +5,7 @@ import facecore
 from facecore.dataset import HELD_OUT_SEED_BASE, DATASET_SEED, held_out_human, sample_humans
 from facecore.errors import DatasetError, ModelError
 from facecore.meshio import save_obj
-from facecore.model import cache_path, load_model, read_model, save_model, triangle_laplacian
+from facecore.model import cache_path, default_model_path, load_model, read_model, save_model, triangle_laplacian
 
 from conftest import diagonal
 
@@ -97,6 +97,7 @@ def test_corrupt_model_is_refused(model_file, tmp_path):
 
 def test_cache_is_used_then_rebuilt_when_corrupt(model, private_cache):
     target = cache_path(model.key)
+    assert default_model_path(model.n_faces) == target
     save_model(model, target)
     loaded = load_model(n_faces=model.n_faces)
     assert np.array_equal(loaded.spaces["S"].basis, model.spaces["S"].basis)
