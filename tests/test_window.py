@@ -102,8 +102,8 @@ def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_fil
             f"sys.argv = ['embody', '--model', {str(model_file)!r}, '--time-open']\n"
             "code = entry()\n"
             "import gc\n"
-            "print('later', sorted(m for m in ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'cffi', 'app.picker')"
-            " if m in sys.modules))\n"
+            "later = ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'skimage.transform', 'cffi', 'app.picker')\n"
+            "print('later', sorted(m for m in later if m in sys.modules))\n"
             "print('gc', gc.isenabled(), gc.get_freeze_count() > 100_000)\n"
             "sys.exit(code)\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
