@@ -90,13 +90,15 @@ def _seconds_since_process_start() -> float:
     return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
-def open_seconds(runs: int = 5) -> dict[str, float]:
+def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, float]:
     """Median, p90 and worst seconds from process start to a shown, rendered window, over ``runs``
-    processes of ``embody app --time-open`` on the cached default model."""
+    processes of ``embody app --time-open`` (on the cached default model, or ``model_path``)."""
+    command = [sys.executable, "-m", "app.cli", "app", "--time-open"]
+    if model_path:
+        command += ["--model", str(model_path)]
     times = []
     for _ in range(runs):
-        result = subprocess.run([sys.executable, "-m", "app.cli", "app", "--time-open"],
-                                capture_output=True, text=True, timeout=300)
+        result = subprocess.run(command, capture_output=True, text=True, timeout=300)
         line = next((line for line in result.stdout.splitlines() if line.startswith(OPENED)), None)
         if result.returncode != 0 or line is None:
             raise facecore.EmbodyError(f"the window did not open: {result.stderr.strip().splitlines()[-1:]}")
@@ -133,7 +135,7 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
                                   "preview_rounds": [drag_latency(window, preview=True) for _ in range(rounds)]}
     finally:
         window.close()
-    report["open"] = open_seconds()
+    report["open"] = open_seconds(model_path)
     return report
 
 

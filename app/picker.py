@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pyvista as pv
 import trimesh
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtGui, QtWidgets
 
 import facecore
 from facecore.landmarks import GUIDED_ORDER, KEY_LANDMARKS, landmark_name, suggest_landmark

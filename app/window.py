@@ -13,6 +13,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,6 +30,9 @@ from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 from .session import SESSION_FILTER, FaceSource, Session, read_session, write_session
 from .tasks import BackgroundTask
 from .views import FaceView, titled
+
+if TYPE_CHECKING:
+    from .picker import LandmarkPicker
 
 SLIDER_STEPS = 1000
 HUE_STEPS = 100
@@ -91,7 +95,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.settings = settings if settings is not None else QtCore.QSettings("embody", "embody")
         self.undo_stack = QtGui.QUndoStack(self)
         self.task: BackgroundTask | None = None
-        self.picker = None
+        self.picker: LandmarkPicker | None = None
         self.progress_dialog: QtWidgets.QProgressDialog | None = None
         self.last_update: dict[str, float] = {}
         self.drag_preview = True

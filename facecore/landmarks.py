@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 
 from .reference import Reference
-from .registration import MIN_LANDMARKS, similarity
+from .registration import similarity
 
 MIN_FOR_SUGGESTIONS = 3
 

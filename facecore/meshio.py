@@ -21,10 +21,14 @@ import tempfile
 import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import MeshFileError, NonFiniteError, OutputError
+
+if TYPE_CHECKING:
+    import trimesh
 
 try:
     from isal import isal_zlib as _fast_zlib
@@ -79,7 +83,7 @@ def _texture_image(visual) -> np.ndarray | None:
     return np.asarray(image.convert("RGB"), dtype=np.uint8)
 
 
-def _as_single_mesh(loaded, path: Path) -> "trimesh.Trimesh":
+def _as_single_mesh(loaded, path: Path) -> trimesh.Trimesh:
     import trimesh
 
     if isinstance(loaded, trimesh.Scene):

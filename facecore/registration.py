@@ -23,7 +23,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,6 +32,9 @@ from .errors import InputError
 from .meshio import Face, atomic_file
 from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
+
+if TYPE_CHECKING:
+    import trimesh
 
 MIN_LANDMARKS = 8
 STIFFNESS_SCHEDULE = (50.0, 12.0, 3.0, 0.8)
@@ -209,7 +212,7 @@ MAIN_PART_SHARE = 0.5
 FOLDED_SHARE = 0.02
 
 
-def _check_mesh(face: Face, path) -> "trimesh.Trimesh":
+def _check_mesh(face: Face, path) -> trimesh.Trimesh:
     import trimesh
 
     mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)
@@ -244,7 +247,7 @@ class _Surface:
     mesh : trimesh.Trimesh
     """
 
-    def __init__(self, mesh: "trimesh.Trimesh"):
+    def __init__(self, mesh: trimesh.Trimesh):
         from scipy.spatial import cKDTree
 
         self.mesh = mesh
@@ -637,7 +640,7 @@ def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarra
     return np.where(snapped[:, None], closest, fitted)
 
 
-def transfer_texture(face: Face, mesh: "trimesh.Trimesh", triangles: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:
+def transfer_texture(face: Face, mesh: trimesh.Trimesh, triangles: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:
     """The input's colour in the reference UV layout (1024², padded), through the correspondence.
 
     Each reference vertex knows its point on the input (triangle, barycentric). Vertex colours

@@ -4,7 +4,6 @@ import importlib.resources
 
 import numpy as np
 import pytest
-import trimesh
 
 import facecore
 from facecore.demo import DEMO_MESHES, demo_mesh_path
