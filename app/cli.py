@@ -64,6 +64,17 @@ def _command_build_model(args) -> int:
     return 0
 
 
+def _load_checked(path):
+    """A face from a file; one that will need registering must have its landmark sidecar, checked
+    now so that a missing one fails before the model loads."""
+    import facecore
+
+    face = facecore.load_face(path)
+    if not facecore.reference.is_reference_topology(face.vertices, face.faces):
+        facecore.registration.sidecar_landmarks(path)
+    return face
+
+
 def _registered(path, model, landmarks=None, face=None):
     """A face from a file, registered to the reference unless it is in the reference topology already."""
     import facecore
@@ -109,10 +120,7 @@ def _command_blend(args) -> int:
     if not args.demo and (args.human is None or args.artistic is None):
         raise facecore.ParameterError("give both --human and --artistic, or --demo for the embedded faces")
     demo_human, demo_artistic = facecore.demo_faces()
-    loaded = {path: facecore.load_face(path) for path in (args.human, args.artistic) if path}
-    for path, face in loaded.items():
-        if not facecore.reference.is_reference_topology(face.vertices, face.faces):
-            facecore.registration.sidecar_landmarks(path)
+    loaded = {path: _load_checked(path) for path in (args.human, args.artistic) if path}
     model = _load_model(args)
     human = _registered(args.human, model, face=loaded[args.human])[0] if args.human else demo_human
     artistic = demo_artistic
@@ -149,11 +157,7 @@ def _command_crowd(args) -> int:
     check_output_folder(args.output)
     if args.workers is not None and args.workers < 1:
         raise facecore.ParameterError(f"--workers must be at least 1, got {args.workers}")
-    artistic = None
-    if args.artistic:
-        artistic = facecore.load_face(args.artistic)
-        if not facecore.reference.is_reference_topology(artistic.vertices, artistic.faces):
-            facecore.registration.sidecar_landmarks(args.artistic)
+    artistic = _load_checked(args.artistic) if args.artistic else None
     from app.render import render_crowd
 
     model = _load_model(args)
@@ -231,10 +235,7 @@ def _command_evaluate(args) -> int:
     started = time.perf_counter()
     evaluate.check_counts(args.humans, args.texture_humans, args.questionnaires)
     thresholds = evaluate.check_thresholds(args.thresholds)
-    loaded = {path: facecore.load_face(path) for path in args.artistic or ()}
-    for path, face in loaded.items():
-        if not facecore.reference.is_reference_topology(face.vertices, face.faces):
-            facecore.registration.sidecar_landmarks(path)
+    loaded = {path: _load_checked(path) for path in args.artistic or ()}
     evaluate.check_report_folder(args.output)
     model = _load_model(args)
     if args.artistic:

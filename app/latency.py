@@ -10,6 +10,7 @@ viewport has drawn what showing the window asked for, with the model already cac
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -81,8 +82,6 @@ def _seconds_since_process_start() -> float:
     Both readings count from boot on the same clock; /proc/stat's boot time is whole seconds, so
     subtracting the start from it would add up to a second.
     """
-    import os
-
     with open("/proc/self/stat") as stream:
         start_ticks = int(stream.read().rsplit(")", 1)[1].split()[19])
     with open("/proc/uptime") as stream:
@@ -110,7 +109,7 @@ def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, floa
 def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: str | None = "goblin") -> dict:
     """Drag latency on the demo pair (and on an own-topology demo face), plus the opening time."""
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    model = facecore.load_model(model_path) if model_path else facecore.load_model()
+    model = facecore.load_model(model_path)
     human, artistic = facecore.demo_faces()
     report = {"display": {"platform": app.platformName()}, "rounds": []}
     window = EmbodyWindow(model, human, artistic, 0.5)
