@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pyvista as pv
-import scipy.sparse as sp
 from pyvistaqt import QtInteractor
 from PySide6 import QtCore, QtWidgets
 from vtkmodules.util.numpy_support import numpy_to_vtk
@@ -21,32 +20,17 @@ from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkRenderingCore import vtkCellPicker, vtkCoordinate, vtkTexture
 
 import facecore
+from facecore.gradients import VertexNormals
+from facecore.meshio import MESH_SUFFIXES
 
 SKIN = "#d9a88c"
 BACKGROUND = "#2b2d31"
-MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 
 
 def polydata(vertices: np.ndarray, faces: np.ndarray) -> pv.PolyData:
     """A pyvista triangle mesh of ``vertices`` (n, 3) and ``faces`` (m, 3)."""
     cells = np.hstack([np.full((len(faces), 1), 3, np.int64), faces]).ravel()
     return pv.PolyData(np.array(vertices, np.float64), cells)
-
-
-class VertexNormals:
-    """Area-weighted vertex normals of a fixed topology, as one sparse product per update."""
-
-    def __init__(self, faces: np.ndarray, n_vertices: int):
-        self.faces = faces
-        rows = faces.ravel()
-        cols = np.repeat(np.arange(len(faces)), 3)
-        self.incidence = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vertices, len(faces)))
-
-    def __call__(self, vertices: np.ndarray) -> np.ndarray:
-        p0, p1, p2 = (vertices[self.faces[:, k]] for k in range(3))
-        normals = self.incidence @ np.cross(p1 - p0, p2 - p0)
-        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
-        return normals
 
 
 def dropped_mesh_path(mime: QtCore.QMimeData) -> str | None:

@@ -38,7 +38,7 @@ SLIDER_STEPS = 1000
 HUE_STEPS = 100
 SETTLE_MS = 120  # a drag that pauses this long shows the full result
 MODE_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
-MESH_FILTER = "Meshes (*.obj *.ply *.stl *.off *.glb *.gltf);;All files (*)"
+MESH_FILTER = f"Meshes ({' '.join('*' + suffix for suffix in facecore.meshio.MESH_SUFFIXES)});;All files (*)"
 RECENT_LIMIT = 8
 ROLES = ("human", "artistic")
 

@@ -1,4 +1,6 @@
-"""Per-triangle deformation gradients and the triangle gradient operator.
+"""Per-triangle deformation gradients and the triangle gradient operator, and the triangle
+normals and vertex–triangle incidence that the registration, the own-mesh transfer and the
+viewports share.
 
 Encoding (Sumner & Popović 2004): each triangle gets a fourth direction, its normal scaled by
 1/√|e1 × e2|, and the deformation gradient of a face relative to a rest face is
@@ -18,6 +20,39 @@ import numpy as np
 import scipy.sparse as sp
 
 from .rotations import SYMMETRIC_INDEX, compose_gradients, log_rotations, polar_decompose
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Each triangle's normal scaled by twice its area, (T, 3): (p1 − p0) × (p2 − p0)."""
+    corners = vertices[faces]
+    return np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+
+
+def vertex_face_incidence(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+    """The (n, T) matrix with a 1 where vertex v is a corner of triangle t."""
+    faces = np.asarray(faces)
+    return sp.csr_matrix(
+        (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))), shape=(n_vertices, len(faces))
+    )
+
+
+class VertexNormals:
+    """Area-weighted unit vertex normals of a fixed topology, one sparse product per update.
+
+    Parameters
+    ----------
+    faces : (T, 3) int64
+    n_vertices : int
+    """
+
+    def __init__(self, faces: np.ndarray, n_vertices: int):
+        self.faces = np.asarray(faces)
+        self.incidence = vertex_face_incidence(self.faces, n_vertices)
+
+    def __call__(self, vertices: np.ndarray) -> np.ndarray:
+        """Unit normals (n, 3) float64 at ``vertices`` (n, 3); zero where every triangle collapsed."""
+        normals = self.incidence @ face_normals(vertices, self.faces)
+        return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
 
 
 def _edge_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

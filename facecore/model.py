@@ -23,7 +23,7 @@ from threadpoolctl import threadpool_limits
 
 from .dataset import DATASET_SEED, folder_faces, sample_humans
 from .errors import ModelError
-from .gradients import GeometryFeatures, RestFrames
+from .gradients import GeometryFeatures, RestFrames, vertex_face_incidence
 from .meshio import atomic_file
 from .reference import Reference, load_reference
 from .solve import PoissonSolver
@@ -55,10 +55,8 @@ def triangle_laplacian(faces: np.ndarray) -> sp.csr_matrix:
     start, where trimesh's ``face_adjacency`` would cost trimesh's import.)
     """
     count = len(faces)
-    incidence = sp.csr_matrix(
-        (np.ones(faces.size), (np.repeat(np.arange(count), 3), np.ravel(faces))), shape=(count, int(np.max(faces)) + 1)
-    )
-    shared = (incidence @ incidence.T).tocoo()
+    incidence = vertex_face_incidence(faces, int(np.max(faces)) + 1)
+    shared = (incidence.T @ incidence).tocoo()
     edge = shared.data == 2
     adjacency = sp.csr_matrix((np.ones(int(edge.sum())), (shared.row[edge], shared.col[edge])), shape=(count, count))
     return (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()

@@ -37,6 +37,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from .gradients import face_normals, vertex_face_incidence
 from .meshio import Face
 from .registration import safe_barycentric
 from .texture import synthesise_at_taps
@@ -338,13 +339,12 @@ class OwnMeshTransfer:
         averaging = _averaging(registered.vertices, registered.faces, AVERAGING_RADIUS * diagonal, AVERAGING_RINGS)
         faces = np.asarray(mesh.faces, np.int64)
         corners = mesh.vertices[faces]
-        rest_cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        rest_cross = face_normals(mesh.vertices, faces)
         areas = np.linalg.norm(rest_cross, axis=1)
         squares = (np.diff(corners, axis=1, append=corners[:, :1]) ** 2).sum(axis=(1, 2))
         quality = 2.0 * np.sqrt(3.0) * areas / np.maximum(squares, 1e-300)
         guarded = (areas > UNFOLD_MIN_AREA * np.median(areas)) & (quality > UNFOLD_MIN_QUALITY)
-        vertex_faces = sp.csr_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
-                                     shape=(count, len(faces)))
+        vertex_faces = vertex_face_incidence(faces, count)
         return cls(mesh=mesh, averaging=averaging, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv,
                    smoothing=smoothing, part_rows=part_rows, part_of=part_of, triangles=faces, rest_cross=rest_cross,
                    guarded=guarded,

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import InputError
+from .gradients import VertexNormals, face_normals
 from .meshio import Face, atomic_file
 from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
@@ -317,10 +318,7 @@ class NonRigidFit:
         self.laplacian = sp.csr_matrix((values, (rows, cols)), shape=(count, count))
         self.smoothness = (self.laplacian.T @ self.laplacian).tocsr()
         self.edge_length = float(surface.edges_unique_length.mean())
-        faces = reference.faces
-        self._corner_sum = sp.csr_matrix(
-            (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))), shape=(count, len(faces))
-        )
+        self.vertex_normals = VertexNormals(reference.faces, count)
         self.cores, self.protruding = _protrusions(reference)
         # The border of the face area has no input beyond it to be pulled by: a whole head's
         # scalp and neck would drag it outwards.
@@ -330,12 +328,6 @@ class NonRigidFit:
         for _ in range(BORDER_RINGS):
             border |= (adjacency @ border.astype(float)) > 0
         self.protruding &= ~border
-
-    def vertex_normals(self, vertices: np.ndarray) -> np.ndarray:
-        """Area-weighted unit vertex normals (9409, 3) of the reference topology at ``vertices``."""
-        corners = vertices[self.reference.faces]
-        normals = self._corner_sum @ np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
 
     def fit(
         self,
@@ -610,11 +602,7 @@ def _check_fit(start: np.ndarray, fitted: np.ndarray, faces: np.ndarray, path) -
     concave places (at most 0.4 % on the demo faces and held-out humans); wrapped round something
     else (a sphere, a box, a torus with the landmarks on it), or pulled by landmarks on the wrong
     features, it turns 5–50 %."""
-    def normals(vertices):
-        corners = vertices[faces]
-        return np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-
-    turned = float((np.einsum("ij,ij->i", normals(start), normals(fitted)) <= 0).mean())
+    turned = float((np.einsum("ij,ij->i", face_normals(start, faces), face_normals(fitted, faces)) <= 0).mean())
     if turned > FOLDED_SHARE:
         raise RegistrationError(
             f"the fit did not settle on a face: it turned {100 * turned:.0f} % of the reference's triangles over "
@@ -626,14 +614,11 @@ def _check_fit(start: np.ndarray, fitted: np.ndarray, faces: np.ndarray, path) -
 def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Move vertices onto their closest surface points, except where that would fold a triangle
     over (closest points are not one-to-one in narrow concave places such as nostrils)."""
-    def normals(vertices):
-        return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-
-    before = normals(fitted)
+    before = face_normals(fitted, faces)
     snapped = near.copy()
     for _ in range(5):
         candidate = np.where(snapped[:, None], closest, fitted)
-        folded = np.einsum("ij,ij->i", normals(candidate), before) <= 0
+        folded = np.einsum("ij,ij->i", face_normals(candidate, faces), before) <= 0
         if not folded.any():
             return candidate
         snapped[faces[folded].ravel()] = False
