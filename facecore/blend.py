@@ -357,8 +357,7 @@ class IdentityBlend:
             return source.texture
         self._scatter_change(change)
         started = time.perf_counter()
-        out = np.array(source.texture[..., :3], np.uint8, copy=True)
-        self.own_mesh.texture_image(self._delta[0], self._delta[1], self._own_coefficients, out)
+        out = self.own_mesh.texture_image(self._delta[0], self._delta[1], self._own_coefficients)
         self.timings["texture"] = time.perf_counter() - started
         return out
 

@@ -190,8 +190,7 @@ class CrowdStyle:
             source = self.own_mesh.mesh
             texture = source.texture
             if change is not None and self.own_mesh.texture is not None:
-                texture = np.array(source.texture[..., :3], np.uint8, copy=True)
-                self.own_mesh.texture_image(change[0], change[1], self._own_coefficients, texture)
+                texture = self.own_mesh.texture_image(change[0], change[1], self._own_coefficients)
             moved = self.own_mesh.vertices(result - self.artistic.vertices)
             return Face(moved, source.faces, source.uv, texture, source.vertex_colors, name=title)
         if change is not None:

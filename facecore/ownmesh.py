@@ -350,9 +350,11 @@ class OwnMeshTransfer:
                    guarded=guarded,
                    vertex_faces=vertex_faces, texture=texture)
 
-    def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray, out: np.ndarray):
-        """The artist texture with the identity change (working-resolution images) added, in ``out``."""
+    def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
+        """A new copy (H, W, 3) uint8 of the artist texture with the identity change
+        (working-resolution images) added."""
         own = self.texture
+        out = np.array(self.mesh.texture[..., :3], np.uint8, copy=True)
         flat = out.reshape(-1, 3)
         synthesise_at_taps(own.saturation, own.value, coefficients, own.texels, own.indices, own.weights,
                            delta_s.ravel(), delta_v.ravel(), flat)
