@@ -45,6 +45,9 @@ class LandmarkPicker(QtWidgets.QDialog):
         self.resize(1100, 620)
         self.face, self.reference, self.path = face, reference, Path(path)
         self.mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)
+        # Marker sizes: a fixed share of each face's bounding-box diagonal.
+        self._marker_radius = 0.012 * float(np.linalg.norm(np.ptp(face.vertices, axis=0)))
+        self._reference_marker_radius = 0.012 * float(np.linalg.norm(np.ptp(reference.vertices, axis=0)))
         self.landmarks: dict[int, np.ndarray] = {}
         self.sidecar: Path | None = None
         self._cursor = 0
@@ -173,8 +176,7 @@ class LandmarkPicker(QtWidgets.QDialog):
         self.skip_button.setEnabled(index is not None)
         self.suggest_button.setEnabled(self.suggestion is not None)
 
-        scale = 0.012 * float(np.linalg.norm(np.ptp(self.face.vertices, axis=0)))
-        reference_scale = 0.012 * float(np.linalg.norm(np.ptp(self.reference.vertices, axis=0)))
+        scale, reference_scale = self._marker_radius, self._reference_marker_radius
         placed_reference = self.reference.vertices[self.reference.landmarks[sorted(self.landmarks)]]
         self._markers(self.reference_view, "placed", placed_reference, PLACED, reference_scale * 0.6)
         current = None if index is None else self.reference.vertices[self.reference.landmarks[index]][None]

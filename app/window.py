@@ -479,11 +479,13 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             self.sources.update(sources)
             if settings:
                 self._restore(settings)
+            changed = [self.result_view]
             for role, view in (("human", self.human_view), ("artistic", self.artistic_view)):
                 if role in sources:
                     view.show_face(_shown(prepared[role]))
+                    changed.append(view)
             self.result_view.show_face(self.blend.at(self.threshold))
-            for view in self.views:
+            for view in changed:
                 view.render()
             self._show_status(self.threshold)
             for role, source in sources.items():
@@ -653,8 +655,8 @@ def _faces(human: str | None, artistic: str | None, model) -> tuple[object, obje
             faces[role], sources[role] = demo, None
             continue
         face = facecore.load_face(path)
-        faces[role] = _prepared_face(face, path, model, None, None)
-        landmarks = None if faces[role] is face else sidecar_landmarks(path)
+        landmarks = None if is_reference_topology(face.vertices, face.faces) else sidecar_landmarks(path)
+        faces[role] = _prepared_face(face, path, model, landmarks, None)
         sources[role] = FaceSource(Path(path), landmarks)
     return faces["human"], faces["artistic"], sources
 
