@@ -29,7 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import InputError
-from .gradients import VertexNormals, face_normals
+from .frames import Frame, landmark_frame, similarity, units_frame
+from .gradients import VertexNormals, face_normals, vertex_face_incidence
 from .meshio import Face, atomic_file
 from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
@@ -80,10 +81,16 @@ class Registration:
     barycentric : (9409, 3) float64
         Its barycentric coordinates in that triangle.
     distances : (9409,) float64
-        Distance from each registered vertex to the input surface.
+        Distance from each fitted vertex to the input surface, before it was snapped onto it
+        (canonical centimetres).
     landmark_errors : (L,) float64
-        Distance of each given landmark's reference vertex from the landmark.
+        Distance of each given landmark's reference vertex from the landmark (canonical centimetres).
     converged : bool
+    frame : Frame
+        The input's own units and frame: ``face`` is in the canonical frame (the reference's:
+        centimetres, Y up), ``source`` in its own; results on the artist's own mesh go back through it.
+    turned : int
+        Reference triangles the fit had turned over before the last pass undid them.
     """
 
     face: Face
@@ -93,10 +100,23 @@ class Registration:
     distances: np.ndarray
     landmark_errors: np.ndarray
     converged: bool
+    frame: Frame = Frame()
+    turned: int = 0
 
     @property
     def median_distance(self) -> float:
+        """Median distance of the fit from the input, canonical centimetres."""
         return float(np.median(self.distances))
+
+    @property
+    def own_vertices(self) -> np.ndarray:
+        """The registered vertices (9409, 3) in the input's own units and frame."""
+        return self.frame.to_own(self.face.vertices)
+
+    @property
+    def relative_distance(self) -> float:
+        """Median distance of the fit from the input, as a fraction of the registered face's diagonal."""
+        return self.median_distance / max(self.face.diagonal, 1e-300)
 
 
 def sidecar_path(mesh_path: str | os.PathLike) -> Path:
@@ -170,29 +190,7 @@ def write_landmarks(landmarks: dict[int, np.ndarray], path: str | os.PathLike) -
     return path
 
 
-def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares scale s, rotation R (det +1) and translation t with s R source + t ≈ target (Umeyama).
-
-    Parameters
-    ----------
-    source, target : (L, 3) float64
-
-    Returns
-    -------
-    scale : float
-    rotation : (3, 3) float64
-    translation : (3,) float64
-    """
-    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
-    a, b = source - source_mean, target - target_mean
-    u, sigma, vt = np.linalg.svd(b.T @ a / len(a))
-    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
-    rotation = u @ sign @ vt
-    scale = float(np.trace(np.diag(sigma) @ sign) / max((a**2).sum() / len(a), 1e-300))
-    return scale, rotation, target_mean - scale * rotation @ source_mean
-
-
-def _check_landmarks(landmarks: dict[int, np.ndarray], surface: "_Surface", path) -> None:
+def _check_landmark_shape(landmarks: dict[int, np.ndarray], path) -> None:
     if len(landmarks) < MIN_LANDMARKS:
         raise LandmarkError(f"{len(landmarks)} landmarks given; registration needs at least {MIN_LANDMARKS}", path)
     points = np.array(list(landmarks.values()))
@@ -200,43 +198,113 @@ def _check_landmarks(landmarks: dict[int, np.ndarray], surface: "_Surface", path
     singular = np.linalg.svd(centred, compute_uv=False)
     if singular[0] <= 0 or singular[1] < 0.05 * singular[0]:
         raise LandmarkError("landmarks are (nearly) collinear; they cannot fix an orientation", path)
+
+
+def _check_landmarks_on(surface: "_Surface", points: np.ndarray, indices: np.ndarray, path) -> None:
     _, distance, _ = surface.closest(points)
     far = np.flatnonzero(distance > 0.05 * surface.size)
     if len(far):
-        names = ", ".join(str(list(landmarks)[i]) for i in far[:5])
-        raise LandmarkError(f"landmarks {names} are off the surface (more than 5 % of its size away)", path)
+        names = ", ".join(str(indices[i]) for i in far[:5])
+        worst = 100 * distance[far].max() / surface.size
+        raise LandmarkError(
+            f"landmarks {names} are off the surface (up to {worst:.1f} % of its size away, more than 5 %); "
+            "the sidecar must be in the mesh file's own coordinates and units",
+            path,
+        )
 
 
-LAYOUT_RESIDUAL = 0.5
+LAYOUT_RESIDUAL = 0.75
 NON_MANIFOLD_SHARE = 0.01
-MAIN_PART_SHARE = 0.5
+MAIN_PART_SHARE = 0.1
 FOLDED_SHARE = 0.02
+WELD_TOLERANCE = 1e-5
+"""Vertices closer than this fraction of the diagonal are one point of the surface: game exporters
+split every vertex on a UV seam or a material border into coincident copies."""
 
 
-def _check_mesh(face: Face, path) -> trimesh.Trimesh:
-    import trimesh
+def weld_by_position(vertices: np.ndarray, tolerance: float) -> np.ndarray:
+    """For each vertex the index of its welded point: coincident vertices (within ``tolerance``)
+    share one, numbered in order of first appearance.
 
-    mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    tolerance : float
+
+    Returns
+    -------
+    index : (n,) int64
+    """
+    from scipy.spatial import cKDTree
+
+    count = len(vertices)
+    pairs = cKDTree(vertices).query_pairs(tolerance, output_type="ndarray")
+    if not len(pairs):
+        return np.arange(count, dtype=np.int64)
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(count, count))
+    labels = sp.csgraph.connected_components(graph, directed=False)[1]
+    _, first, index = np.unique(labels, return_index=True, return_inverse=True)
+    return np.argsort(np.argsort(first))[index].astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class _Parts:
+    """A mesh welded at its seams and split into its connected parts.
+
+    Attributes
+    ----------
+    welded : (n,) int64
+        Each vertex's welded point.
+    labels : (m,) int64
+        Each triangle's part (connected over welded edges).
+    areas : (m,) float64
+    """
+
+    welded: np.ndarray
+    labels: np.ndarray
+    areas: np.ndarray
+
+
+def _check_mesh(face: Face, path) -> _Parts:
+    """Refuse what cannot be a face's surface; weld the seams and find the parts of the rest."""
     if len(face.vertices) < 50 or len(face.faces) < 50:
         raise RegistrationError(f"mesh has only {len(face.vertices)} vertices; too small to be a face", path)
-    areas = mesh.area_faces
-    if not (areas > 0).any() or mesh.area <= 0:
+    corners = face.vertices[face.faces]
+    areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    if not (areas > 0).any():
         raise RegistrationError("mesh is degenerate (no triangle has an area)", path)
-    edges = np.sort(mesh.edges, axis=1)
+    # Non-manifold edges are counted before welding: welded, two layers that merely touch (a
+    # lid on an eyeball, a collar on a neck) would count, and they do not hinder the fit.
+    edges = np.sort(np.concatenate([face.faces[:, [0, 1]], face.faces[:, [1, 2]], face.faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges[:, 0] * len(face.vertices) + edges[:, 1], return_counts=True)
     if (counts > 2).mean() > NON_MANIFOLD_SHARE:
         raise RegistrationError(
             f"mesh is non-manifold: {int((counts > 2).sum())} edges are shared by more than two triangles", path
         )
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    welded = weld_by_position(face.vertices, WELD_TOLERANCE * face.diagonal)
+    faces = welded[face.faces]
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    count = len(face.vertices)
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(count, count))
+    vertex_labels = sp.csgraph.connected_components(graph, directed=False)[1]
+    labels = vertex_labels[faces[:, 0]]
     part_area = np.bincount(labels, weights=areas)
-    if part_area.max() < MAIN_PART_SHARE * mesh.area:
+    if part_area.max() < MAIN_PART_SHARE * areas.sum():
         raise RegistrationError(
-            f"mesh falls apart into {len(part_area)} pieces and none holds half its area; it needs one surface "
-            "for the face (separate eyes, teeth or hair are fine)",
+            f"mesh falls apart into {int((part_area > 0).sum())} pieces even with its seams welded, and none holds "
+            f"{100 * MAIN_PART_SHARE:.0f} % of its area (the largest {100 * part_area.max() / areas.sum():.1f} %); "
+            "it needs one surface for the face (separate eyes, teeth, hair or a hat are fine)",
             path,
         )
-    return mesh
+    return _Parts(welded, labels, areas)
+
+
+def _face_triangles(parts: _Parts, surface: "_Surface", points: np.ndarray) -> np.ndarray:
+    """The triangles of the parts the landmarks lie on, which the fit is pulled to: a hat, hair
+    cards or eyeballs apart from the face surface would otherwise catch it."""
+    _, _, triangles = surface.closest(points)
+    return np.flatnonzero(np.isin(parts.labels, np.unique(parts.labels[triangles])))
 
 
 class _Surface:
@@ -307,6 +375,7 @@ class NonRigidFit:
 
     def __init__(self, reference: Reference):
         import trimesh
+        from scipy.spatial import cKDTree
 
         self.reference = reference
         surface = trimesh.Trimesh(reference.vertices, reference.faces, process=False)
@@ -317,6 +386,12 @@ class NonRigidFit:
         values = np.concatenate([-np.ones(2 * len(edges)), np.ones(2 * len(edges))])
         self.laplacian = sp.csr_matrix((values, (rows, cols)), shape=(count, count))
         self.smoothness = (self.laplacian.T @ self.laplacian).tocsr()
+        self.adjacency = (abs(self.laplacian) - sp.diags(abs(self.laplacian).diagonal())).tocsr()
+        self.incidence = vertex_face_incidence(reference.faces, count)
+        width = np.ptp(reference.vertices[:, 0])
+        inner_marks = cKDTree(reference.vertices[reference.landmarks[17:]])
+        self.inner = inner_marks.query(reference.vertices)[0] < INNER_REACH * width
+        self.ring_mean = (sp.diags(1.0 / np.asarray(self.adjacency.sum(axis=1)).ravel()) @ self.adjacency).tocsr()
         self.edge_length = float(surface.edges_unique_length.mean())
         self.vertex_normals = VertexNormals(reference.faces, count)
         self.cores, self.protruding = _protrusions(reference)
@@ -324,9 +399,8 @@ class NonRigidFit:
         # scalp and neck would drag it outwards.
         border = np.zeros(count, bool)
         border[surface.edges[trimesh.grouping.group_rows(surface.edges_sorted, require_count=1)].ravel()] = True
-        adjacency = abs(self.laplacian) - sp.diags(abs(self.laplacian).diagonal())
         for _ in range(BORDER_RINGS):
-            border |= (adjacency @ border.astype(float)) > 0
+            border |= (self.adjacency @ border.astype(float)) > 0
         self.protruding &= ~border
 
     def fit(
@@ -370,6 +444,34 @@ class NonRigidFit:
             if progress:
                 progress((stage + 1) / len(STIFFNESS_SCHEDULE), f"non-rigid fit, stage {stage + 1}")
         return current, step < 1e-3 * size
+
+    def untangle(self, start: np.ndarray, fitted: np.ndarray) -> tuple[np.ndarray, int, float]:
+        """Undo the fit's folds (``folded_triangles``): the vertices of folded triangles take their
+        neighbours' mean displacement, round after round, the relaxed region growing a ring every
+        ``UNTANGLE_GROWTH`` rounds while any fold is left. A coarse or stylised input (a low-poly
+        game head, closed lips, nostrils) folds the reference's fine triangles where closest points
+        are not one-to-one; those folds say nothing of whether the input is a face.
+
+        Returns the vertices (9409, 3), how many triangles were folded before, and the share
+        still folded after."""
+        faces = self.reference.faces
+        folded = folded_triangles(fitted, faces, self.incidence, self.ring_mean)
+        before = int(folded.sum())
+        if not before:
+            return fitted, 0, 0.0
+        displacement = fitted - start
+        region = np.zeros(len(start), bool)
+        region[faces[folded].ravel()] = True
+        for round in range(UNTANGLE_ROUNDS):
+            relaxed = self.ring_mean @ displacement
+            displacement[region] = relaxed[region]
+            folded = folded_triangles(start + displacement, faces, self.incidence, self.ring_mean)
+            if not folded.any():
+                break
+            region[faces[folded].ravel()] = True
+            if round % UNTANGLE_GROWTH == UNTANGLE_GROWTH - 1:
+                region |= (self.adjacency @ region.astype(float)) > 0
+        return start + displacement, before, float(folded.mean())
 
     def _near_protrusions(self, samples, normals, start, edge, reach):
         """The input points within reach of the aligned reference's ears and nose, thinned to one
@@ -538,74 +640,166 @@ def register(
     ------
     LandmarkError, RegistrationError
     """
+    import trimesh
+
     reference = getattr(model, "reference", model)
     label = path if path is not None else (face.name or None)
     if is_reference_topology(face.vertices, face.faces):
-        corner = np.zeros(reference.n_vertices, np.int64)
-        slot = np.zeros(reference.n_vertices, np.int64)
-        corner[reference.faces.ravel()] = np.repeat(np.arange(reference.n_faces), 3)
-        slot[reference.faces.ravel()] = np.tile(np.arange(3), reference.n_faces)
-        barycentric = np.zeros((reference.n_vertices, 3))
-        barycentric[np.arange(reference.n_vertices), slot] = 1.0
-        return Registration(face, face, corner, barycentric, np.zeros(reference.n_vertices), np.zeros(0), True)
+        return _passed_through(face, reference)
 
-    mesh = _check_mesh(face, label)
+    parts = _check_mesh(face, label)
     if landmarks is None:
         if path is None:
             raise LandmarkError("no landmarks given and no mesh path to find a sidecar beside", label)
         landmarks = sidecar_landmarks(path)
-    surface = _Surface(mesh)
-    _check_landmarks(landmarks, surface, label)
+    _check_landmark_shape(landmarks, label)
     indices = np.array(sorted(landmarks))
-    points = np.array([landmarks[i] for i in indices])
     vertices = reference.landmarks[indices]
+    frame = landmark_frame(reference.vertices[vertices], np.array([landmarks[i] for i in indices]))
+    points = frame.to_canonical(np.array([landmarks[i] for i in indices]))
     scale, rotation, translation = similarity(reference.vertices[vertices], points)
     start = scale * reference.vertices @ rotation.T + translation
-    _check_layout(start[vertices], points, indices, label)
+    _check_layout(start[vertices], points, indices, reference.vertices[vertices], label)
+    canonical = face.with_vertices(frame.to_canonical(face.vertices))
+    whole = _Surface(trimesh.Trimesh(canonical.vertices, canonical.faces, process=False))
+    _check_landmarks_on(whole, points, indices, label)
+    kept = _face_triangles(parts, whole, points)
+    mesh = trimesh.Trimesh(canonical.vertices, canonical.faces[kept], process=False)
+    surface = _Surface(mesh)
     if progress:
-        progress(0.05, "aligned to the landmarks")
-    stages = (lambda fraction, message: progress(0.05 + 0.85 * fraction, message)) if progress else None
-    fitted, converged = _fit_for(reference).fit(start, surface, vertices, points, scale, stages)
-    _check_fit(start, fitted, reference.faces, label)
+        progress(0.05, f"aligned to the landmarks ({frame.describe()})")
+    stages = (lambda fraction, message: progress(0.05 + 0.8 * fraction, message)) if progress else None
+    fit = _fit_for(reference)
+    fitted, converged = fit.fit(start, surface, vertices, points, scale, stages)
+    if progress:
+        progress(0.88, "undoing folds")
+    fitted, turned, left = fit.untangle(start, fitted)
     closest, distance, nearest = surface.closest(fitted)
+    _check_fit(left, float((distance[fit.inner] > UNCOVERED_DISTANCE * np.linalg.norm(np.ptp(fitted, axis=0))).mean()), label)
     barycentric = safe_barycentric(mesh.triangles[nearest], closest)
     near = distance < 0.02 * surface.size
     fitted = _snap_without_folds(fitted, closest, near, reference.faces)
     if progress:
         progress(0.95, "transferring the colour")
     # A vertex too far to be snapped still takes its colour from its nearest input triangle.
-    texture = transfer_texture(face, mesh, nearest, barycentric)
+    texture = transfer_texture(canonical, mesh, nearest, barycentric)
     registered = Face(fitted, reference.faces, reference.uv, texture, name=face.name)
     errors = np.linalg.norm(fitted[vertices] - points, axis=1)
-    return Registration(registered, face, np.where(near, nearest, -1), barycentric, np.where(near, 0.0, distance),
-                        errors, converged)
+    return Registration(registered, face, np.where(near, kept[nearest], -1), barycentric, distance, errors, converged,
+                        frame, turned)
 
 
-def _check_layout(aligned: np.ndarray, points: np.ndarray, indices: np.ndarray, path) -> None:
-    """Refuse landmarks that no scaled and turned face has: after the best similarity the demo
-    faces' and held-out humans' landmarks are 4–17 % of their spread (RMS) from the reference's,
-    mirrored ones 67–69 %, shuffled ones 98 %, ones placed on the back of the head 76–79 %."""
-    residual = np.sqrt(((aligned - points) ** 2).sum(axis=1).mean())
-    spread = np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean())
-    if residual > LAYOUT_RESIDUAL * spread:
+def _passed_through(face: Face, reference: Reference) -> Registration:
+    """A face in the reference topology: only its units and axes are fixed (``frames.units_frame``)."""
+    frame = units_frame(reference.vertices, face.vertices)
+    canonical = face if frame.is_identity else face.with_vertices(frame.to_canonical(face.vertices))
+    corner = np.zeros(reference.n_vertices, np.int64)
+    slot = np.zeros(reference.n_vertices, np.int64)
+    corner[reference.faces.ravel()] = np.repeat(np.arange(reference.n_faces), 3)
+    slot[reference.faces.ravel()] = np.tile(np.arange(3), reference.n_faces)
+    barycentric = np.zeros((reference.n_vertices, 3))
+    barycentric[np.arange(reference.n_vertices), slot] = 1.0
+    return Registration(canonical, face, corner, barycentric, np.zeros(reference.n_vertices), np.zeros(0), True, frame)
+
+
+def canonical_face(face: Face, reference: Reference) -> Face:
+    """A reference-topology face in the canonical frame (itself when its units and axes are the reference's)."""
+    return _passed_through(face, reference).face
+
+
+MIRRORED_LANDMARKS = np.array([
+    16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17,
+    27, 28, 29, 30, 35, 34, 33, 32, 31, 45, 44, 43, 42, 47, 46, 39, 38, 37, 36, 41, 40,
+    54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55, 64, 63, 62, 61, 60, 67, 66, 65])
+"""iBUG-68 index of each landmark's mirror image (left and right swapped)."""
+
+
+def _layout_residual(reference_points: np.ndarray, points: np.ndarray) -> float:
+    """RMS distance of ``points`` from the best similarity of ``reference_points``, over their spread."""
+    scale, rotation, shift = similarity(reference_points, points)
+    residual = np.sqrt((((scale * reference_points @ rotation.T + shift) - points) ** 2).sum(axis=1).mean())
+    return float(residual / np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+def _check_layout(aligned, points, indices, reference_points, path) -> None:
+    """Refuse landmarks that no face has, creatures included.
+
+    After the best similarity, human landmarks are 4–17 % of their spread (RMS) from the
+    reference's and real creatures' (a goblin, a lizard) up to about 55 %, which is why a single
+    residual cannot tell them from mirrored ones (67–69 %). Mirrored landmarks are told by their
+    mirror image instead: the reference reflected through its plane of symmetry fits them better
+    than the reference does, while it fits a face's, human or not, worse. Shuffled ones are 98 %
+    from any face and landmarks on the back of a head 76–79 %."""
+    residual = _layout_residual(reference_points, points)
+    reflected = reference_points * np.array([-1.0, 1.0, 1.0])
+    mirrored = _layout_residual(reflected, points)
+    if mirrored < residual and len(np.intersect1d(indices, MIRRORED_LANDMARKS[indices])) > len(indices) // 2:
+        raise LandmarkError(
+            f"landmarks are mirrored: their left and right are swapped (the mirror image of a face fits them "
+            f"{100 * mirrored:.0f} % of their spread away, a face {100 * residual:.0f} %); index 36 is the outer corner "
+            "of the eye on the image's left as the face looks at you (the subject's right), 45 the other",
+            path,
+        )
+    if residual > LAYOUT_RESIDUAL:
         worst = indices[np.argsort(np.linalg.norm(aligned - points, axis=1))[::-1][:3]]
         raise LandmarkError(
             f"landmarks do not have a face's layout: after the best scale, rotation and shift they are "
-            f"{100 * residual / spread:.0f} % of their spread from a face's (worst: {', '.join(map(str, worst))}); "
-            "are they mirrored, in the wrong order or on the wrong features?",
+            f"{100 * residual:.0f} % of their spread from a face's, more than {100 * LAYOUT_RESIDUAL:.0f} % "
+            f"(worst: {', '.join(map(str, worst))}); are they in the wrong order or on the wrong features?",
             path,
         )
 
 
-def _check_fit(start: np.ndarray, fitted: np.ndarray, faces: np.ndarray, path) -> None:
-    """Refuse a fit that folded the face over: on a face it turns a handful of triangles in narrow
-    concave places (at most 0.4 % on the demo faces and held-out humans); wrapped round something
-    else (a sphere, a box, a torus with the landmarks on it), or pulled by landmarks on the wrong
-    features, it turns 5–50 %."""
-    turned = float((np.einsum("ij,ij->i", face_normals(start, faces), face_normals(fitted, faces)) <= 0).mean())
-    if turned > FOLDED_SHARE:
+UNCOVERED_DISTANCE = 0.02
+UNCOVERED_SHARE = 0.2
+INNER_REACH = 0.08
+"""The inner face: reference vertices within this fraction of its width of landmarks 17–67."""
+UNTANGLE_ROUNDS = 120
+UNTANGLE_GROWTH = 10
+FOLD_RINGS = 1
+
+
+def folded_triangles(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix, ring_mean: sp.csr_matrix) -> np.ndarray:
+    """Triangles folded over against the surface around them, (m,) bool.
+
+    ``incidence`` is the (n, m) vertex–triangle incidence (``gradients.vertex_face_incidence``),
+    ``ring_mean`` the (n, n) mean over each vertex's neighbours.
+
+    A triangle is folded when its normal points away from the summed normals of the triangles
+    around its corners, averaged ``FOLD_RINGS`` ring further. Unlike a comparison with the
+    reference's own orientation this lets a creature's features turn as far as they like (eyes
+    on the side of the head face sideways) and finds only where the surface crosses itself. A
+    wider average is wrong too: with three rings the two sides of a thin flap (an ear, a
+    goblin's snout) average out, and relaxing those false folds cost the goblin 0.4 points of
+    its 95th-percentile error.
+    """
+    normals = face_normals(vertices, faces)
+    around = incidence @ normals
+    for _ in range(FOLD_RINGS):
+        around = ring_mean @ around
+    return np.einsum("ij,ij->i", normals, around[faces].sum(axis=1)) <= 0
+
+
+def _check_fit(left: float, uncovered: float, path) -> None:
+    """Refuse a fit that did not find a face's surface around the landmarks.
+
+    Two signs: folds that relaxing could not undo (on a face, however coarse or stylised, none
+    stay), and the inner face — the reference within ``INNER_REACH`` of the brow, eye, nose and
+    mouth landmarks — left far from the input (``UNCOVERED_DISTANCE`` of the face's diagonal).
+    Measured: 0–0.1 % of the inner face is that far on the demo faces and held-out humans, at most
+    4.7 % on the real test heads (``tests/heads``: low-poly game creatures, Suzanne, scanned
+    humans), 6 % on a sphere and 17 % on a box with the landmarks laid on them (ball and box heads
+    are heads), 25 % on a torus whose hole is where the nose should be."""
+    if left > FOLDED_SHARE:
         raise RegistrationError(
-            f"the fit did not settle on a face: it turned {100 * turned:.0f} % of the reference's triangles over "
+            f"the fit did not settle on a face: {100 * left:.1f} % of the reference's triangles stay folded over "
+            f"(is the mesh a face, with the landmarks on its features?)",
+            path,
+        )
+    if uncovered > UNCOVERED_SHARE:
+        raise RegistrationError(
+            f"the fit did not settle on a face: {100 * uncovered:.0f} % of the face around the landmarks stays more "
+            f"than {100 * UNCOVERED_DISTANCE:.0f} % of its size from the mesh, more than {100 * UNCOVERED_SHARE:.0f} % "
             "(is the mesh a face, with the landmarks on its features?)",
             path,
         )

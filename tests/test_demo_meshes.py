@@ -25,7 +25,7 @@ def registered(request, reference):
 def test_demo_mesh_has_its_own_topology_and_registers(registered):
     name, face, registration, truth = registered
     assert len(face.vertices) != 9409 and face.vertex_colors is not None
-    errors = np.linalg.norm(registration.face.vertices - truth, axis=1) / diagonal(truth)
+    errors = np.linalg.norm(registration.own_vertices - truth, axis=1) / diagonal(truth)
     print(f"{name}: {len(face.vertices)} vertices; median {100 * np.median(errors):.3f} %, "
           f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal")
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015

@@ -16,7 +16,7 @@ def blend(model, demo, own_cartoon):
 
 def test_registered_cartoon_head_is_close_to_its_construction(own_cartoon):
     _, registration, cartoon = own_cartoon
-    errors = np.linalg.norm(registration.face.vertices - cartoon, axis=1) / diagonal(cartoon)
+    errors = np.linalg.norm(registration.own_vertices - cartoon, axis=1) / diagonal(cartoon)
     print(f"cartoon head with eyeballs: median {100 * np.median(errors):.3f} %, p95 {100 * np.percentile(errors, 95):.3f} %")
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
 

@@ -47,7 +47,7 @@ def registered68(remeshed, reference):
 
 
 def relative_errors(registration, truth):
-    return np.linalg.norm(registration.face.vertices - truth, axis=1) / diagonal(truth)
+    return np.linalg.norm(registration.own_vertices - truth, axis=1) / diagonal(truth)
 
 
 def test_reference_topology_passes_through_unchanged(demo, reference):
@@ -140,8 +140,12 @@ MIRRORED = [16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 26, 25, 24
 def test_landmarks_on_the_wrong_features_are_refused(remeshed, reference):
     face, _, landmarks, _ = remeshed
     mirrored = {i: landmarks[MIRRORED[i]] for i in landmarks}
-    with pytest.raises(LandmarkError, match="face's layout.*mirrored"):
+    with pytest.raises(LandmarkError, match="landmarks are mirrored"):
         register(face, reference, landmarks=mirrored)
+    order = np.random.default_rng(5).permutation(68)
+    shuffled = {i: landmarks[order[i]] for i in landmarks}
+    with pytest.raises(LandmarkError, match="face's layout"):
+        register(face, reference, landmarks=shuffled)
 
 
 def test_a_fit_that_does_not_find_a_face_is_refused(remeshed, reference):
@@ -151,7 +155,7 @@ def test_a_fit_that_does_not_find_a_face_is_refused(remeshed, reference):
     points = np.array([landmarks[i] for i in range(68)])
     torus = trimesh.creation.torus(10.0, 4.0, 64, 32).apply_translation(points.mean(axis=0) - [0, 0, 6.0])
     on_torus, _, _ = trimesh.proximity.closest_point(torus, points)
-    with pytest.raises(RegistrationError, match="did not settle on a face: it turned [0-9]+ % of the"):
+    with pytest.raises(RegistrationError, match="did not settle on a face: [0-9]+ % of the face around the landmarks"):
         register(facecore.Face(torus.vertices, torus.faces, name="torus.obj"), reference,
                  landmarks=dict(enumerate(on_torus)))
 
