@@ -29,7 +29,7 @@ from .meshio import Face
 from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import require_reference_topology
-from .registration import Registration
+from .registration import Registration, canonical_face
 from .rotations import compose_gradients
 from .spaces import add_components
 from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
@@ -110,12 +110,13 @@ class IdentityBlend:
         if isinstance(artistic, Registration):
             if artistic.source is not artistic.face:
                 work = model.texture.resolution if model.texture is not None else None
-                self.own_mesh = OwnMeshTransfer.prepare(artistic.source, artistic.face, work)
+                self.own_mesh = OwnMeshTransfer.prepare(artistic.source, artistic.face, work, artistic.frame)
             artistic = artistic.face
         if isinstance(human, Registration):
             human = human.face
         require_reference_topology(human)
         require_reference_topology(artistic)
+        human, artistic = canonical_face(human, model.reference), canonical_face(artistic, model.reference)
         self.model, self.human, self.artistic, self.mode = model, human, artistic, mode
         self.centroid = artistic.vertices.mean(axis=0)
         self.human_features = model.features(human.vertices)

@@ -35,7 +35,7 @@ from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save
 from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import is_reference_topology, require_reference_topology
-from .registration import Registration, register
+from .registration import Registration, canonical_face, register
 from .rotations import compose_gradients
 from .skin import skin_colours, texture_seed
 from .spaces import add_components
@@ -127,10 +127,11 @@ class CrowdStyle:
         if isinstance(artistic, Registration):
             if artistic.source is not artistic.face:
                 self.own_mesh = OwnMeshTransfer.prepare(
-                    artistic.source, artistic.face, space.resolution if space is not None else None
+                    artistic.source, artistic.face, space.resolution if space is not None else None, artistic.frame
                 )
             artistic = artistic.face
         require_reference_topology(artistic)
+        artistic = canonical_face(artistic, model.reference)
         self.artistic = artistic
         self.centroid = artistic.vertices.mean(axis=0)
         features = model.features(artistic.vertices)
@@ -207,6 +208,7 @@ class CrowdStyle:
         if isinstance(human, Registration):
             human = human.face
         require_reference_topology(human)
+        human = canonical_face(human, self.model.reference)
         tone = None
         if self.texture is not None:
             layout = reference_layout_texture(human, self.model.reference)

@@ -49,7 +49,7 @@ try:
     from isal import isal_zlib as _fast_zlib
 except ImportError:  # optional: zlib's own deflate does the same, only slower
     _fast_zlib = None
-FAST_ZLIB_LEVELS = range(0, 4)
+FAST_ZLIB_LEVELS = range(4)
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 
@@ -84,7 +84,7 @@ class Face:
     name: str = ""
     normals: np.ndarray | None = None
 
-    def with_vertices(self, vertices: np.ndarray) -> "Face":
+    def with_vertices(self, vertices: np.ndarray) -> Face:
         """The same face (topology, UVs, texture) with new vertex positions."""
         return replace(self, vertices=np.asarray(vertices, np.float64))
 
@@ -518,7 +518,7 @@ BAKE_CELL = 4
 corners sit on texel centres and every texel holds the corners' colours interpolated (beyond the
 hypotenuse, extrapolated), so bilinear filtering shows exactly the interpolation of the colours;
 4 keeps the reference topology's bake at 544²."""
-_TOPOLOGY_CACHE: dict[bytes, "_Topology"] = {}
+_TOPOLOGY_CACHE: dict[bytes, _Topology] = {}
 _TOPOLOGY_CACHE_SIZE = 4
 
 
@@ -701,7 +701,7 @@ def _material_text(header: str, name: str, stem: str) -> bytes:
     ).encode()
 
 
-def _obj_files(face: Face, path: Path, png_level: int, scale: float) -> dict[Path, bytes]:
+def _obj_files(face: Face, path: Path, png_level: int, scale: float = 1.0) -> dict[Path, bytes]:
     """Every file of a face's export, by path: the OBJ first, then the MTL and PNG when coloured."""
     stem = path.stem
     header = f"# embody result: {face.name}\n" if face.name else "# embody result\n"

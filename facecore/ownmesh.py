@@ -39,7 +39,8 @@ import scipy.sparse as sp
 
 from .gradients import face_normals, vertex_face_incidence
 from .meshio import Face
-from .registration import safe_barycentric
+from .frames import Frame
+from .registration import WELD_TOLERANCE, safe_barycentric, weld_by_position
 from .texture import synthesise_at_taps
 
 FADE_START = 0.01
@@ -257,18 +258,24 @@ class OwnMeshTransfer:
         The artist's own mesh.
     averaging : (9409, 9409) sparse
         K, the displacement's average over ``AVERAGING_RADIUS`` on the registered face.
-    matrix : (n_artist, 9409) sparse
+    matrix : (w, 9409) sparse
         Displacements of the artist's vertices from the averaged reference ones, before smoothing.
-    smoothing : (n_artist, n_artist) sparse
+    smoothing : (w, w) sparse
         One smoothing step over the artist's edges (rigid parts held).
-    part_rows : (parts, 9409) sparse, part_of : (n_artist,) int64
+    part_rows : (parts, 9409) sparse, part_of : (w,) int64
         The mean displacement row of each rigid part, and each vertex's part (−1 for none).
     weights : (n_artist,) float64
         How much of the face displacement each vertex takes (1 on the face, fading to 0).
     triangles : (T, 3) int64, rest_cross : (T, 3) float64, guarded : (T,) bool
         The artist's triangles, their edge cross products, and which are large enough to be kept upright.
-    vertex_faces : (n_artist, T) sparse
-        Each vertex's triangles.
+    vertex_faces : (w, T) sparse
+        Each welded point's triangles.
+    frame : Frame
+        The artist mesh's own frame; everything above is canonical.
+    welded : (n_artist,) int64, rest : (w, 3) float64
+        Each vertex's welded point (seam copies share one) and the welded points, canonical.
+        ``matrix``, ``smoothing``, ``part_of``, ``triangles`` and ``vertex_faces`` are over the
+        welded points; ``weights`` and ``reference_uv`` over the artist's own vertices.
     """
 
     mesh: Face
@@ -284,36 +291,56 @@ class OwnMeshTransfer:
     guarded: np.ndarray
     vertex_faces: sp.csr_matrix
     texture: OwnTexture | None = None
+    frame: Frame = Frame()
+    welded: np.ndarray | None = None
+    rest: np.ndarray | None = None
 
     @classmethod
-    def prepare(cls, mesh: Face, registered: Face, work_size: int | None = None) -> "OwnMeshTransfer":
+    def prepare(cls, mesh: Face, registered: Face, work_size: int | None = None,
+                frame: Frame | None = None) -> "OwnMeshTransfer":
         """Build the transfer for an artist mesh and its registration to the reference.
 
         Parameters
         ----------
         mesh : Face
-            The artist's own mesh.
+            The artist's own mesh, in its own units and frame.
         registered : Face
-            The same face in the reference topology (``Registration.face``).
+            The same face in the reference topology (``Registration.face``), canonical frame.
         work_size : int, optional
             The texture space's working resolution: with it, and an image texture on the artist
             mesh, the texture change is carried into the artist's own UV layout too.
+        frame : Frame, optional
+            The artist mesh's own frame (``Registration.frame``); the identity when not given.
         """
         import trimesh  # here, not at the top: the window's default start has no own mesh
 
-        surface = trimesh.Trimesh(registered.vertices, registered.faces, process=False)
-        closest, distance, triangles = trimesh.proximity.closest_point(surface, mesh.vertices)
-        bary = safe_barycentric(surface.triangles[triangles], closest)
+        frame = frame if frame is not None else Frame()
+        canonical = frame.to_canonical(mesh.vertices)
         diagonal = float(np.linalg.norm(registered.vertices.max(0) - registered.vertices.min(0)))
+        # Everything is built on the mesh welded at its seams and expanded back at the end, so the
+        # copies of a seam vertex move as one (no crack) and a seam is no border for the smoothing
+        # or the parts.
+        welded = weld_by_position(canonical, WELD_TOLERANCE * float(np.linalg.norm(np.ptp(canonical, axis=0))))
+        count = int(welded.max()) + 1
+        first = np.full(count, len(welded), np.int64)
+        np.minimum.at(first, welded, np.arange(len(welded)))
+        points = canonical[first]
+        all_faces = welded[np.asarray(mesh.faces, np.int64)]
+        proper = (all_faces[:, 0] != all_faces[:, 1]) & (all_faces[:, 1] != all_faces[:, 2]) \
+            & (all_faces[:, 2] != all_faces[:, 0])
+        faces = all_faces[proper]
+
+        surface = trimesh.Trimesh(registered.vertices, registered.faces, process=False)
+        closest, distance, triangles = trimesh.proximity.closest_point(surface, points)
+        bary = safe_barycentric(surface.triangles[triangles], closest)
         fade = np.clip((distance / diagonal - FADE_START) / (FADE_END - FADE_START), 0.0, 1.0)
         weights = 1.0 - fade * fade * (3.0 - 2.0 * fade)
-        count = len(mesh.vertices)
         rows = np.repeat(np.arange(count), 3)
         corners = registered.faces[triangles]
         matrix = sp.csr_matrix(((bary * weights[:, None]).ravel(), (rows, corners.ravel())),
                                shape=(count, len(registered.vertices)))
 
-        labels = _components(np.asarray(mesh.faces), count)
+        labels = _components(faces, count)
         sizes = np.bincount(labels)
         rigid = np.zeros(count, bool)
         for label in np.flatnonzero(sizes < RIGID_PART_SHARE * count):
@@ -324,7 +351,7 @@ class OwnMeshTransfer:
         # while the registered face can be locally rough (narrow concave places), and a rough
         # displacement would fold the artist's finer triangles over.
         free = ~rigid
-        smoothing = _smoothing(np.asarray(mesh.faces), count, free)
+        smoothing = _smoothing(faces, count, free)
         parts = np.unique(labels[rigid])
         part_rows = sp.vstack([sp.csr_matrix(matrix[labels == label].mean(axis=0)) for label in parts]).tocsr() \
             if len(parts) else sp.csr_matrix((0, len(registered.vertices)))
@@ -332,23 +359,22 @@ class OwnMeshTransfer:
         part_of[rigid] = np.searchsorted(parts, labels[rigid])
         matrix = sp.diags((~rigid).astype(float)) @ matrix
         matrix.eliminate_zeros()
-        reference_uv = np.einsum("nk,nkc->nc", bary, registered.uv[corners])
+        reference_uv = np.einsum("nk,nkc->nc", bary, registered.uv[corners])[welded]
         texture = None
         if work_size is not None and mesh.texture is not None and mesh.uv is not None:
-            texture = _own_texture(mesh, reference_uv, weights, work_size)
+            texture = _own_texture(mesh, reference_uv, weights[welded], work_size)
         averaging = _averaging(registered.vertices, registered.faces, AVERAGING_RADIUS * diagonal, AVERAGING_RINGS)
-        faces = np.asarray(mesh.faces, np.int64)
-        corners = mesh.vertices[faces]
-        rest_cross = face_normals(mesh.vertices, faces)
+        corner_points = points[faces]
+        rest_cross = face_normals(points, faces)
         areas = np.linalg.norm(rest_cross, axis=1)
-        squares = (np.diff(corners, axis=1, append=corners[:, :1]) ** 2).sum(axis=(1, 2))
+        squares = (np.diff(corner_points, axis=1, append=corner_points[:, :1]) ** 2).sum(axis=(1, 2))
         quality = 2.0 * np.sqrt(3.0) * areas / np.maximum(squares, 1e-300)
         guarded = (areas > UNFOLD_MIN_AREA * np.median(areas)) & (quality > UNFOLD_MIN_QUALITY)
         vertex_faces = vertex_face_incidence(faces, count)
-        return cls(mesh=mesh, averaging=averaging, matrix=matrix.tocsr(), weights=weights, reference_uv=reference_uv,
-                   smoothing=smoothing, part_rows=part_rows, part_of=part_of, triangles=faces, rest_cross=rest_cross,
-                   guarded=guarded,
-                   vertex_faces=vertex_faces, texture=texture)
+        return cls(mesh=mesh, averaging=averaging, matrix=matrix.tocsr(), weights=weights[welded],
+                   reference_uv=reference_uv, smoothing=smoothing, part_rows=part_rows, part_of=part_of,
+                   triangles=faces, rest_cross=rest_cross, guarded=guarded, vertex_faces=vertex_faces,
+                   texture=texture, frame=frame, welded=welded, rest=np.ascontiguousarray(points))
 
     def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
         """A new copy (H, W, 3) uint8 of the artist texture with the identity change
@@ -361,7 +387,8 @@ class OwnMeshTransfer:
         return out
 
     def vertices(self, displacement: np.ndarray) -> np.ndarray:
-        """The artist mesh's vertices (n_artist, 3) for a reference displacement (9409, 3)."""
+        """The artist mesh's vertices (n_artist, 3), in its own units and frame, for a canonical
+        reference displacement (9409, 3)."""
         averaged = self.averaging @ displacement
         # Applied step by step: the product of the steps would fill the matrix in (4-ring rows).
         moved = np.ascontiguousarray(self.matrix @ averaged)
@@ -370,7 +397,6 @@ class OwnMeshTransfer:
             moved[rigid] = (self.part_rows @ averaged)[self.part_of[rigid]]
         step = self.smoothing
         _smooth(step.indptr, step.indices, step.data, moved, np.empty_like(moved), SMOOTHING_STEPS)
-        rest = np.ascontiguousarray(self.mesh.vertices, np.float64)
-        _unfold(moved, rest, self.triangles, self.rest_cross, self.guarded, step.indptr, step.indices, step.data,
+        _unfold(moved, self.rest, self.triangles, self.rest_cross, self.guarded, step.indptr, step.indices, step.data,
                 self.vertex_faces.indptr, self.vertex_faces.indices, UNFOLD_ROUNDS)
-        return rest + moved
+        return self.mesh.vertices + self.frame.vectors_to_own(moved[self.welded])
