@@ -9,7 +9,7 @@ FOLDER = Path(__file__).parent / "heads"
 SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 CREATURES = ("frankie", "snoutx10k", "lugaru_rabbit", "lugaru_wolf", "kivy_suzanne", "gsimone_suzanne",
              "panda3d_panda", "panda3d_panda_classic")
-HUMANS = ("ufoai_soldier_m01", "ufoai_soldier_f09", "mediapipe_canonical", "menpo3d_james")
+HUMANS = ("ufoai_soldier_m01", "ufoai_soldier_f09", "mediapipe_canonical", "menpo3d_james", "tvb_face")
 
 
 def head_path(name: str) -> Path:
