@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+EXPORT_UNITS = ("m", "cm")
 EXIT_ERROR = 1
 EXIT_INTERNAL = 3
 
@@ -64,14 +65,15 @@ def _command_build_model(args) -> int:
     return 0
 
 
-def _load_checked(path):
-    """A face from a file; one that will need registering must have its landmark sidecar, checked
-    now so that a missing one fails before the model loads."""
+def _load_checked(path, landmarks=None):
+    """A face from a file; one that will need registering must pass registration's fast checks
+    (its mesh, its landmark sidecar and their layout) now, so that a bad input fails before the
+    model loads or the other input is registered."""
     import facecore
 
     face = facecore.load_face(path)
-    if not facecore.reference.is_reference_topology(face.vertices, face.faces):
-        facecore.registration.sidecar_landmarks(path)
+    marks = facecore.read_landmarks(landmarks) if landmarks else None
+    facecore.registration.check_registrable(face, facecore.load_reference(), landmarks=marks, path=path)
     return face
 
 
@@ -93,19 +95,23 @@ def _registered(path, model, landmarks=None, face=None):
 
 def _command_register(args) -> int:
     import facecore
+    from facecore.frames import UNITS
 
     facecore.meshio.check_output_path(args.output)
     reference = facecore.load_reference()
+    _load_checked(args.mesh, args.landmarks)
     face, registration = _registered(args.mesh, reference, args.landmarks)
-    facecore.save_obj(face, args.output)
     if registration is None:
+        facecore.save_obj(face, args.output)
         print(f"{args.mesh} is in the reference topology already; wrote it unchanged to {args.output}")
         return 0
+    facecore.save_obj(face, args.output, scale=UNITS[args.units])
     diagonal = face.diagonal
     print(
-        f"wrote {args.output}: median distance to the input {100 * registration.median_distance / diagonal:.3f} % "
-        f"of the face diagonal, landmark error median {100 * np.median(registration.landmark_errors) / diagonal:.3f} %, "
-        f"{'converged' if registration.converged else 'not converged'}"
+        f"wrote {args.output} in {args.units}: the input read as {registration.frame.describe()}; median distance "
+        f"to the input {100 * registration.median_distance / diagonal:.2f} % of the face diagonal, landmark error "
+        f"median {100 * np.median(registration.landmark_errors) / diagonal:.2f} %, {registration.turned} folds "
+        f"relaxed, {'converged' if registration.converged else 'not converged'}"
     )
     return 0
 
@@ -113,6 +119,7 @@ def _command_register(args) -> int:
 def _command_blend(args) -> int:
     import facecore
     from facecore.blend import check_threshold
+    from facecore.frames import UNITS
 
     check_threshold(args.threshold)
     facecore.blend.check_amount(args.human_hue)
@@ -129,10 +136,15 @@ def _command_blend(args) -> int:
         artistic = registration if registration is not None and not args.reference_topology else face
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
-    written = facecore.save_obj(result, args.output)
+    if blend.own_mesh is not None:
+        written = facecore.save_obj(result, args.output)
+        units = f"on the artist's own mesh, in its own units ({blend.own_mesh.frame.describe()})"
+    else:
+        written = facecore.save_obj(result, args.output, scale=UNITS[args.units])
+        units = f"in {args.units}"
     counts = blend.selection(args.threshold).transferred
     detail = ", ".join(f"{name} {count}" for name, count in counts.items()) if args.mode == "ie" else args.mode
-    print(f"wrote {', '.join(str(p) for p in written)} (t={args.threshold:g}; transferred: {detail})")
+    print(f"wrote {', '.join(str(p) for p in written)} {units} (t={args.threshold:g}; transferred: {detail})")
     return 0
 
 
@@ -343,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     blend.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
     blend.add_argument("--reference-topology", action="store_true",
                        help="write the result in the reference topology, not on the artist's own mesh")
+    blend.add_argument("--units", choices=EXPORT_UNITS, default="m",
+                       help="units of a result in the reference topology (default m; own-mesh results keep the artist's)")
     blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     blend.set_defaults(run=_command_blend)
 
@@ -373,6 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     reg = commands.add_parser("register", help="register a face mesh of any topology to the reference")
     reg.add_argument("mesh", metavar="MESH")
     reg.add_argument("--landmarks", metavar="FILE", help="landmark file (default: MESH's .landmarks.json sidecar)")
+    reg.add_argument("--units", choices=EXPORT_UNITS, default="m", help="units of the written face (default m)")
     reg.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     reg.set_defaults(run=_command_register)
 

@@ -389,7 +389,7 @@ class IdentityBlend:
                 raise ParameterError("the artistic face has no mesh of its own (it is in the reference topology)")
             source = self.own_mesh.mesh
             return Face(self.own_vertices_at(t), source.faces, source.uv, self.own_texture_at(t), source.vertex_colors,
-                        name=f"{self.human.name} into {source.name} at t={t:g}")
+                        name=f"{self.human.name} into {source.name} at t={t:g}", normals=source.normals)
         vertices = self.vertices_at(t)
         texture = self.texture_at(t)
         name = f"{self.human.name} into {self.artistic.name} at t={t:g}"

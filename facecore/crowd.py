@@ -193,7 +193,7 @@ class CrowdStyle:
             if change is not None and self.own_mesh.texture is not None:
                 texture = self.own_mesh.texture_image(change[0], change[1], self._own_coefficients)
             moved = self.own_mesh.vertices(result - self.artistic.vertices)
-            return Face(moved, source.faces, source.uv, texture, source.vertex_colors, name=title)
+            return Face(moved, source.faces, source.uv, texture, source.vertex_colors, name=title, normals=source.normals)
         if change is not None:
             texture = np.empty(self.texture.saturation.shape + (3,), np.uint8)
             synthesise_rgb(self.texture.saturation, self.texture.value, change[0], change[1], self._hue_coefficients,

@@ -52,6 +52,8 @@ except ImportError:  # optional: zlib's own deflate does the same, only slower
 FAST_ZLIB_LEVELS = range(4)
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+BAKED_MATERIAL = "baked_vertex_colors"
+"""The material of an export whose texture is baked from its vertex colours (the reader knows it by name)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -375,7 +377,6 @@ def _vertex_colours(parts: list[_Part]) -> np.ndarray | None:
     ])
 
 
-_BAKED_USE = re.compile(rb"^usemtl[ \t]+baked_vertex_colors[ \t]*$", re.MULTILINE)
 _FIRST_VERTEX = re.compile(rb"^v[ \t]+(.*)$", re.MULTILINE)
 _CORNER_UV = re.compile(rb"(\d+)/\d+/(\d+)")
 
@@ -384,8 +385,10 @@ def _without_bake(data: bytes) -> bytes | None:
     """An OBJ this module wrote with vertex colours, without its baked texture, or None for any
     other file: the colours in its ``v`` lines are the face's, and the bake's UVs (a cell per
     triangle) would split every vertex."""
+    if f"\nusemtl {BAKED_MATERIAL}\n".encode() not in data:
+        return None
     first = _FIRST_VERTEX.search(data)
-    if _BAKED_USE.search(data) is None or first is None or len(first.group(1).split()) < 6:
+    if first is None or len(first.group(1).split()) < 6:
         return None
     return _CORNER_UV.sub(rb"\1//\2", re.sub(rb"^(mtllib|usemtl)[ \t].*$", b"", data, flags=re.MULTILINE))
 
@@ -425,11 +428,14 @@ def load_face(path: str | os.PathLike) -> Face:
         raise MeshFileError("file is empty", path)
     finder = _AssetFinder(path)
     try:
-        plain = _without_bake(path.read_bytes()) if path.suffix.lower() == ".obj" else None
+        if path.suffix.lower() == ".obj":
+            data = path.read_bytes()
+            source = io.BytesIO(_without_bake(data) or data)
+        else:
+            source = str(path)
         # Not maintain_order: for an OBJ whose v and vt indices differ (any seam) it keeps the v
         # order by giving each vertex the median of its UVs, and for a material after the first it
         # keeps every vertex of the file; without it a vertex is split where its UVs differ.
-        source = str(path) if plain is None else io.BytesIO(plain)
         loaded = trimesh.load_scene(source, file_type=path.suffix.lower()[1:], resolver=finder, process=False)
     except Exception as error:  # trimesh raises many unrelated types for a bad file
         raise MeshFileError(f"cannot be read as a mesh ({type(error).__name__}: {error})", path) from None
@@ -509,8 +515,6 @@ def check_output_path(path: str | os.PathLike) -> Path:
 PNG_LEVEL = 6
 """zlib level of an exported texture: Pillow's default (as trimesh's export had it)."""
 MATERIAL = "material_0"
-BAKED_MATERIAL = "baked_vertex_colors"
-"""The material of an export whose texture is baked from its vertex colours (the reader knows it by name)."""
 HARD_EDGE_DEGREES = 1.0
 """Coincident vertices whose file normals differ by more than this keep their own normals."""
 BAKE_CELL = 4

@@ -689,6 +689,31 @@ def register(
                         frame, turned)
 
 
+def check_registrable(face: Face, reference: Reference, *, landmarks=None, path=None) -> None:
+    """The fast checks of ``register`` alone (the mesh, the landmarks, their layout), so a caller
+    with two inputs can refuse either before the slow work on the other. A face in the reference
+    topology passes.
+
+    Raises
+    ------
+    LandmarkError, RegistrationError
+    """
+    if is_reference_topology(face.vertices, face.faces):
+        return
+    label = path if path is not None else (face.name or None)
+    _check_mesh(face, label)
+    if landmarks is None:
+        if path is None:
+            raise LandmarkError("no landmarks given and no mesh path to find a sidecar beside", label)
+        landmarks = sidecar_landmarks(path)
+    _check_landmark_shape(landmarks, label)
+    indices = np.array(sorted(landmarks))
+    points = np.array([landmarks[i] for i in indices])
+    reference_points = reference.vertices[reference.landmarks[indices]]
+    scale, rotation, shift = similarity(reference_points, points)
+    _check_layout(scale * reference_points @ rotation.T + shift, points, indices, reference_points, label)
+
+
 def _passed_through(face: Face, reference: Reference) -> Registration:
     """A face in the reference topology: only its units and axes are fixed (``frames.units_frame``)."""
     frame = units_frame(reference.vertices, face.vertices)

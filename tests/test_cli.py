@@ -33,12 +33,16 @@ def test_blend_demo_writes_the_same_face_as_the_api(model, model_file, demo, tmp
     result = run("blend", "--demo", "-t", 0.5, "--model", model_file, "-o", tmp_path / "out.obj")
     assert result.returncode == 0, result.stderr
     assert "wrote" in result.stdout
+    assert "in m " in result.stdout
     mesh = trimesh.load(tmp_path / "out.obj", process=False)
     expected = IdentityBlend(model, *demo).at(0.5)
-    assert np.abs(mesh.vertices - expected.vertices).max() < 1e-6
+    assert np.abs(mesh.vertices - 0.01 * expected.vertices).max() < 1e-8, "written in metres"
     assert (tmp_path / "out.mtl").exists() and (tmp_path / "out.png").exists()
     again = facecore.load_face(tmp_path / "out.obj")
     assert np.array_equal(again.texture, expected.texture)
+    centimetres = run("blend", "--demo", "-t", 0.5, "--model", model_file, "--units", "cm", "-o", tmp_path / "cm.obj")
+    assert centimetres.returncode == 0, centimetres.stderr
+    assert np.abs(trimesh.load(tmp_path / "cm.obj", process=False).vertices - expected.vertices).max() < 1e-6
 
 
 def test_blend_files_in_the_reference_topology(model_file, demo, tmp_path):
