@@ -181,7 +181,7 @@ def _command_crowd(args) -> int:
     bar = _ProgressBar("making the crowd")
     try:
         result = make_crowd(model, artistic, humans, args.threshold, args.output, workers=args.workers,
-                            progress=bar, sheet=render_crowd)
+                            progress=bar, sheet=render_crowd, units=args.units)
     finally:
         bar.close()
     print(
@@ -369,6 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     crowd.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
     crowd.add_argument("--reference-topology", action="store_true",
                        help="write the characters in the reference topology, not on the artist's own mesh")
+    crowd.add_argument("--units", choices=EXPORT_UNITS, default="m",
+                       help="units of characters in the reference topology (default m; own-mesh ones keep the artist's)")
     crowd.add_argument("-o", "--output", required=True, metavar="OUT/", type=Path,
                        help="folder for the characters and contact-sheet.png (created if missing)")
     crowd.set_defaults(run=_command_crowd)

@@ -609,7 +609,10 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             if not path:
                 return None
         try:
-            written = facecore.save_obj(self.blend.at(self.threshold), path)
+            # A result in the reference topology is written at true size in metres, as engines and
+            # Blender read OBJ; one on the artist's own mesh in the artist's own units.
+            scale = 1.0 if self.blend.own_mesh is not None else facecore.frames.UNITS["m"]
+            written = facecore.save_obj(self.blend.at(self.threshold), path, scale=scale)
         except Exception as error:
             self._error(error)
             return None

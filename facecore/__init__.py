@@ -24,6 +24,7 @@ from .errors import (
     ParameterError,
     TopologyError,
 )
+from .frames import Frame
 from .meshio import Face, load_face, save_obj
 from .model import FaceModel, build_model, load_model, save_model
 from .reference import Reference, load_reference
@@ -35,6 +36,7 @@ __all__ = [
     "EmbodyError",
     "Face",
     "FaceModel",
+    "Frame",
     "IdentityBlend",
     "InputError",
     "LandmarkError",

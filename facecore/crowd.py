@@ -35,6 +35,7 @@ from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save
 from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import is_reference_topology, require_reference_topology
+from .frames import UNITS
 from .registration import Registration, canonical_face, register
 from .rotations import compose_gradients
 from .skin import skin_colours, texture_seed
@@ -347,6 +348,7 @@ class _Work:
     folder: Path
     png_level: int
     preview: bool
+    scale: float
 
 
 _WORK: _Work | None = None
@@ -387,7 +389,7 @@ def _make_one(position: int):
                 loaded = register(loaded, style.model, path=human)
             human = loaded
         face = style.character(human, work.t)
-    written = save_obj(face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level)
+    written = save_obj(face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level, scale=work.scale)
     return position, written, _preview(face) if work.preview else None
 
 
@@ -442,6 +444,7 @@ def make_crowd(
     progress: Progress | None = None,
     sheet: SheetRenderer | None = None,
     png_level: int = CHARACTER_PNG_LEVEL,
+    units: str = "m",
 ) -> CrowdResult:
     """Blend every human into one artistic face at t and export each character.
 
@@ -466,6 +469,9 @@ def make_crowd(
         ``PREVIEW_SIZE``); the app passes its off-screen renderer.
     png_level : int
         zlib level of the character textures.
+    units : {"m", "cm"}
+        Units of characters in the reference topology (``frames.UNITS``); characters on the
+        artist's own mesh keep the artist's own units and frame.
 
     Returns
     -------
@@ -502,7 +508,8 @@ def make_crowd(
     try:
         folder.mkdir(exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".crowd-", suffix=".part", dir=folder))
-        _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None)
+        scale = 1.0 if style.own_mesh is not None else UNITS[units]
+        _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None, scale)
         written: list[list[Path]] = [[] for _ in humans]
         previews: list = [None] * len(humans)
         started = time.perf_counter()

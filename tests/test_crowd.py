@@ -70,7 +70,7 @@ def test_crowd_command_writes_the_librarys_characters(model, model_file, cartoon
         stem = f"human-00{index}"
         expected = cartoon_style.character(sampled_human(model, index), T)
         mesh = trimesh.load(out / f"{stem}.obj", process=False)
-        assert np.abs(np.asarray(mesh.vertices) - expected.vertices).max() < 1e-6
+        assert np.abs(np.asarray(mesh.vertices) - 0.01 * expected.vertices).max() < 1e-8, "written in metres"
         assert f"mtllib {stem}.mtl" in (out / f"{stem}.obj").read_text()
         assert f"map_Kd {stem}.png" in (out / f"{stem}.mtl").read_text()
         again = load_face(out / f"{stem}.obj")
@@ -98,7 +98,7 @@ def test_crowd_of_a_folder_of_meshes(model, model_file, cartoon_style, tmp_path,
     registered = facecore.register(load_face(people / "cy.ply"), model, path=people / "cy.ply")
     for name, human in (("ada", load_face(people / "ada.obj")), ("bo", plain), ("cy", registered)):
         mesh = trimesh.load(out / f"{name}.obj", process=False)
-        assert np.abs(np.asarray(mesh.vertices) - cartoon_style.character(human, T).vertices).max() < 1e-6, name
+        assert np.abs(np.asarray(mesh.vertices) - 0.01 * cartoon_style.character(human, T).vertices).max() < 1e-8, name
 
 
 def test_crowd_on_the_artists_own_mesh(model, own_cartoon, tmp_path):

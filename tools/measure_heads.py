@@ -39,6 +39,8 @@ def turned(before, after, faces):
 
 
 def crack(face, result):
+    """How far the blend moved apart copies of one point of the artist's mesh, over its diagonal."""
+    result = result - face.vertices
     welded = weld_by_position(face.vertices, WELD_TOLERANCE * face.diagonal)
     spread = np.zeros(welded.max() + 1)
     centre = np.zeros((welded.max() + 1, 3))
