@@ -1,7 +1,7 @@
 """Contact sheet of the real test heads before and after: each head as the artist made it, then
 with a held-out human's identity at t = 0.5 and t = 0 on the artist's own mesh, and the human.
 
-    python tools/heads_sheet.py -o docs/heads.png [--human 0] [NAME ...]
+    python tools/heads_sheet.py -o docs/heads.png [--human 0] [--per-row 2] [NAME ...]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ def main(argv=None) -> int:
     parser.add_argument("-o", "--output", type=Path, required=True)
     parser.add_argument("--human", type=int, default=0, help="held-out human index")
     parser.add_argument("--mode", default=None)
+    parser.add_argument("--per-row", type=int, default=2, help="heads per row of the sheet")
     args = parser.parse_args(argv)
     model = facecore.load_model()
     count = max(args.human + 1, 3)
@@ -44,7 +45,7 @@ def main(argv=None) -> int:
             titles.append(f"{name} ({registration.frame.describe()})" if t == 1.0 else f"t = {t:g}")
         faces.append(human)
         titles.append(human.name)
-    save_png(render_sheet(faces, titles, columns=4, tile=(240, 280)), args.output)
+    save_png(render_sheet(faces, titles, columns=4 * args.per_row, tile=(200, 230)), args.output)
     print(f"wrote {args.output} ({len(faces) // 4} heads)")
     return 0
 
