@@ -44,8 +44,19 @@ ROLES = ("human", "artistic")
 
 
 def _shown(face) -> facecore.Face:
-    """What a viewport shows of an input: the mesh as the user brought it."""
-    return face.source if isinstance(face, facecore.Registration) else face
+    """What a viewport shows of an input: the mesh as the user brought it, in the canonical frame
+    (centimetres, Y up) that every viewport shares, whatever its own units and axes."""
+    if isinstance(face, facecore.Registration):
+        return face.source.with_vertices(face.frame.to_canonical(face.source.vertices))
+    return facecore.registration.canonical_face(face, facecore.load_reference())
+
+
+def _shown_result(blend, t: float) -> facecore.Face:
+    """The result at t as the result viewport shows it: in the canonical frame, like the inputs."""
+    result = blend.at(t)
+    if blend.own_mesh is None:
+        return result
+    return result.with_vertices(blend.own_mesh.frame.to_canonical(result.vertices))
 
 
 def _prepared_face(face: facecore.Face, path, model, landmarks, progress):
@@ -122,7 +133,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self._build_menus()
 
         self.human_view.show_face(_shown(human))
-        self.result_view.show_face(self.blend.at(threshold))
+        self.result_view.show_face(_shown_result(self.blend, threshold))
         self.artistic_view.show_face(_shown(artistic))
         self._link_cameras()
 
@@ -280,7 +291,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         try:
             started = time.perf_counter()
             if self.blend.own_mesh is not None:
-                vertices = self.blend.own_vertices_at(t)
+                vertices = self.blend.own_mesh.frame.to_canonical(self.blend.own_vertices_at(t))
             else:
                 vertices = self.blend.vertices_at(t)
             texture = None if preview else self._texture_at(t)
@@ -484,7 +495,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
                 if role in sources:
                     view.show_face(_shown(prepared[role]))
                     changed.append(view)
-            self.result_view.show_face(self.blend.at(self.threshold))
+            self.result_view.show_face(_shown_result(self.blend, self.threshold))
             for view in changed:
                 view.render()
             self._show_status(self.threshold)

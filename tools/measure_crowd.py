@@ -89,8 +89,7 @@ def stages(model, style, t, repeats):
     out["obj_text_trimesh"], _ = timed(trimesh_obj, max(3, repeats // 3))
     meshio._TOPOLOGY_CACHE.clear()
     out["obj_text_vectorised_first"], _ = timed(lambda: meshio._obj_files(face, Path("x.obj"), 0), 1)
-    out["obj_text_vectorised"], _ = timed(lambda: meshio._rows("v %.10f %.10f %.10f\n", face.vertices)
-                                          + meshio._topology_lines(face.faces, face.uv).decode(), repeats)
+    out["obj_text_vectorised"], _ = timed(lambda: meshio._obj_files(face, Path("x.obj"), 0), repeats)
     png = {}
     for level in (1, 6):
         def pillow(level=level):
