@@ -17,7 +17,8 @@ import trimesh
 
 import facecore
 from facecore.dataset import held_out_human
-from facecore.registration import ITERATIONS_PER_STAGE, STIFFNESS_SCHEDULE, register, similarity
+from facecore.frames import similarity
+from facecore.registration import ITERATIONS_PER_STAGE, STIFFNESS_SCHEDULE, register
 
 
 def refine(vertices, faces, chosen):
@@ -65,7 +66,7 @@ def main(repeats):
         started = time.perf_counter()
         registration = register(face, reference, landmarks=landmarks)
         ours.append(time.perf_counter() - started)
-    error = np.linalg.norm(registration.face.vertices - truth, axis=1) / diagonal
+    error = np.linalg.norm(registration.own_vertices - truth, axis=1) / diagonal
 
     target = trimesh.Trimesh(face.vertices, face.faces, process=False)
     indices = np.array(sorted(landmarks))
