@@ -144,7 +144,7 @@ def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, 
     assert {p.name for p in written} == {"out.obj", "out.mtl", "out.png"}
     assert "map_Kd out.png" in (tmp_path / "out.mtl").read_text()
     again = facecore.load_face(tmp_path / "out.obj")
-    assert np.allclose(again.vertices, window.blend.at(window.threshold).vertices, atol=1e-6)
+    assert np.allclose(again.vertices, 0.01 * window.blend.at(window.threshold).vertices, atol=1e-8), "in metres"
 
 
 def test_mode_switch_changes_the_result(window, qtbot):
@@ -314,7 +314,7 @@ def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tm
         assert "closed cleanly" in result.stdout
         assert target.with_suffix(".png").exists()
     expected = facecore.IdentityBlend(model, other, demo[1]).vertices_at(0.2)
-    assert np.allclose(facecore.load_face(target).vertices, expected, atol=1e-5)
+    assert np.allclose(facecore.load_face(target).vertices, 0.01 * expected, atol=1e-7), "exported in metres"
 
 
 def test_a_drag_previews_the_geometry_and_the_release_brings_the_texture(window, qtbot):
