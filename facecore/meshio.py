@@ -558,7 +558,7 @@ def _rows(template: str, values: np.ndarray) -> str:
     return (template * len(values)) % tuple(values.ravel().tolist())
 
 
-def _first_occurrence_ids(labels: np.ndarray) -> np.ndarray:
+def first_occurrence_ids(labels: np.ndarray) -> np.ndarray:
     """``labels`` renumbered 0, 1, … in the order each value first occurs."""
     _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
     rank = np.empty(len(first), np.int64)
@@ -586,7 +586,7 @@ def _weld(vertices: np.ndarray, normals: np.ndarray | None) -> tuple[np.ndarray 
         return None, None
     sorted_ids = np.empty(len(vertices), np.int64)
     sorted_ids[order] = np.cumsum(starts) - 1
-    position = _first_occurrence_ids(sorted_ids)
+    position = first_occurrence_ids(sorted_ids)
     if normals is None:
         return position, position
     unit = np.asarray(normals, np.float64)
@@ -605,7 +605,7 @@ def _weld(vertices: np.ndarray, normals: np.ndarray | None) -> tuple[np.ndarray 
         same = (remaining == heads) | (np.einsum("ij,ij->i", unit[remaining], unit[heads]) > threshold)
         leader[remaining[same]] = heads[same]
         remaining = remaining[~same]
-    return position, _first_occurrence_ids(leader)
+    return position, first_occurrence_ids(leader)
 
 
 @dataclass(frozen=True, eq=False)

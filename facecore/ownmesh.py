@@ -321,9 +321,8 @@ class OwnMeshTransfer:
         # copies of a seam vertex move as one (no crack) and a seam is no border for the smoothing
         # or the parts.
         welded = weld_by_position(canonical, WELD_TOLERANCE * float(np.linalg.norm(np.ptp(canonical, axis=0))))
-        count = int(welded.max()) + 1
-        first = np.full(count, len(welded), np.int64)
-        np.minimum.at(first, welded, np.arange(len(welded)))
+        _, first = np.unique(welded, return_index=True)
+        count = len(first)
         points = canonical[first]
         all_faces = welded[np.asarray(mesh.faces, np.int64)]
         proper = (all_faces[:, 0] != all_faces[:, 1]) & (all_faces[:, 1] != all_faces[:, 2]) \

@@ -31,7 +31,7 @@ import scipy.sparse as sp
 from .errors import InputError
 from .frames import Frame, landmark_frame, similarity, units_frame
 from .gradients import VertexNormals, face_normals, vertex_face_incidence
-from .meshio import Face, atomic_file
+from .meshio import Face, atomic_file, first_occurrence_ids
 from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
 
@@ -242,31 +242,12 @@ def weld_by_position(vertices: np.ndarray, tolerance: float) -> np.ndarray:
     if not len(pairs):
         return np.arange(count, dtype=np.int64)
     graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(count, count))
-    labels = sp.csgraph.connected_components(graph, directed=False)[1]
-    _, first, index = np.unique(labels, return_index=True, return_inverse=True)
-    return np.argsort(np.argsort(first))[index].astype(np.int64)
+    return first_occurrence_ids(sp.csgraph.connected_components(graph, directed=False)[1])
 
 
-@dataclass(frozen=True, eq=False)
-class _Parts:
-    """A mesh welded at its seams and split into its connected parts.
-
-    Attributes
-    ----------
-    welded : (n,) int64
-        Each vertex's welded point.
-    labels : (m,) int64
-        Each triangle's part (connected over welded edges).
-    areas : (m,) float64
-    """
-
-    welded: np.ndarray
-    labels: np.ndarray
-    areas: np.ndarray
-
-
-def _check_mesh(face: Face, path) -> _Parts:
-    """Refuse what cannot be a face's surface; weld the seams and find the parts of the rest."""
+def _check_mesh(face: Face, path) -> np.ndarray:
+    """Refuse what cannot be a face's surface; weld the seams and return each triangle's part
+    (connected over welded edges), (m,) int64."""
     if len(face.vertices) < 50 or len(face.faces) < 50:
         raise RegistrationError(f"mesh has only {len(face.vertices)} vertices; too small to be a face", path)
     corners = face.vertices[face.faces]
@@ -297,14 +278,14 @@ def _check_mesh(face: Face, path) -> _Parts:
             "it needs one surface for the face (separate eyes, teeth, hair or a hat are fine)",
             path,
         )
-    return _Parts(welded, labels, areas)
+    return labels
 
 
-def _face_triangles(parts: _Parts, surface: "_Surface", points: np.ndarray) -> np.ndarray:
-    """The triangles of the parts the landmarks lie on, which the fit is pulled to: a hat, hair
-    cards or eyeballs apart from the face surface would otherwise catch it."""
+def _face_triangles(parts: np.ndarray, surface: "_Surface", points: np.ndarray) -> np.ndarray:
+    """The triangles of the parts (``_check_mesh``) the landmarks lie on, which the fit is pulled
+    to: a hat, hair cards or eyeballs apart from the face surface would otherwise catch it."""
     _, _, triangles = surface.closest(points)
-    return np.flatnonzero(np.isin(parts.labels, np.unique(parts.labels[triangles])))
+    return np.flatnonzero(np.isin(parts, np.unique(parts[triangles])))
 
 
 class _Surface:
@@ -647,19 +628,12 @@ def register(
     if is_reference_topology(face.vertices, face.faces):
         return _passed_through(face, reference)
 
-    parts = _check_mesh(face, label)
-    if landmarks is None:
-        if path is None:
-            raise LandmarkError("no landmarks given and no mesh path to find a sidecar beside", label)
-        landmarks = sidecar_landmarks(path)
-    _check_landmark_shape(landmarks, label)
-    indices = np.array(sorted(landmarks))
+    parts, indices, own_points = _fast_checks(face, reference, landmarks, path, label)
     vertices = reference.landmarks[indices]
-    frame = landmark_frame(reference.vertices[vertices], np.array([landmarks[i] for i in indices]))
-    points = frame.to_canonical(np.array([landmarks[i] for i in indices]))
+    frame = landmark_frame(reference.vertices[vertices], own_points)
+    points = frame.to_canonical(own_points)
     scale, rotation, translation = similarity(reference.vertices[vertices], points)
     start = scale * reference.vertices @ rotation.T + translation
-    _check_layout(start[vertices], points, indices, reference.vertices[vertices], label)
     canonical = face.with_vertices(frame.to_canonical(face.vertices))
     whole = _Surface(trimesh.Trimesh(canonical.vertices, canonical.faces, process=False))
     _check_landmarks_on(whole, points, indices, label)
@@ -698,10 +672,16 @@ def check_registrable(face: Face, reference: Reference, *, landmarks=None, path=
     ------
     LandmarkError, RegistrationError
     """
-    if is_reference_topology(face.vertices, face.faces):
-        return
-    label = path if path is not None else (face.name or None)
-    _check_mesh(face, label)
+    if not is_reference_topology(face.vertices, face.faces):
+        _fast_checks(face, reference, landmarks, path, path if path is not None else (face.name or None))
+
+
+def _fast_checks(face: Face, reference: Reference, landmarks, path, label):
+    """The mesh, the landmarks (from the sidecar beside ``path`` when not given) and their layout.
+
+    Returns each triangle's part, the landmark indices (L,) and their points (L, 3) in the mesh's
+    own frame. The layout is judged by a similarity, so the frame does not matter to it."""
+    parts = _check_mesh(face, label)
     if landmarks is None:
         if path is None:
             raise LandmarkError("no landmarks given and no mesh path to find a sidecar beside", label)
@@ -709,9 +689,8 @@ def check_registrable(face: Face, reference: Reference, *, landmarks=None, path=
     _check_landmark_shape(landmarks, label)
     indices = np.array(sorted(landmarks))
     points = np.array([landmarks[i] for i in indices])
-    reference_points = reference.vertices[reference.landmarks[indices]]
-    scale, rotation, shift = similarity(reference_points, points)
-    _check_layout(scale * reference_points @ rotation.T + shift, points, indices, reference_points, label)
+    _check_layout(points, indices, reference.vertices[reference.landmarks[indices]], label)
+    return parts, indices, points
 
 
 def _passed_through(face: Face, reference: Reference) -> Registration:
@@ -739,14 +718,16 @@ MIRRORED_LANDMARKS = np.array([
 """iBUG-68 index of each landmark's mirror image (left and right swapped)."""
 
 
-def _layout_residual(reference_points: np.ndarray, points: np.ndarray) -> float:
-    """RMS distance of ``points`` from the best similarity of ``reference_points``, over their spread."""
+def _layout_residual(reference_points: np.ndarray, points: np.ndarray) -> tuple[float, np.ndarray]:
+    """RMS distance of ``points`` from the best similarity of ``reference_points``, over their
+    spread, and how far each point is from it (L,)."""
     scale, rotation, shift = similarity(reference_points, points)
-    residual = np.sqrt((((scale * reference_points @ rotation.T + shift) - points) ** 2).sum(axis=1).mean())
-    return float(residual / np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    misses = np.linalg.norm(scale * reference_points @ rotation.T + shift - points, axis=1)
+    spread = np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean())
+    return float(np.sqrt((misses**2).mean()) / spread), misses
 
 
-def _check_layout(aligned, points, indices, reference_points, path) -> None:
+def _check_layout(points, indices, reference_points, path) -> None:
     """Refuse landmarks that no face has, creatures included.
 
     After the best similarity, human landmarks are 4–17 % of their spread (RMS) from the
@@ -755,9 +736,9 @@ def _check_layout(aligned, points, indices, reference_points, path) -> None:
     mirror image instead: the reference reflected through its plane of symmetry fits them better
     than the reference does, while it fits a face's, human or not, worse. Shuffled ones are 98 %
     from any face and landmarks on the back of a head 76–79 %."""
-    residual = _layout_residual(reference_points, points)
+    residual, misses = _layout_residual(reference_points, points)
     reflected = reference_points * np.array([-1.0, 1.0, 1.0])
-    mirrored = _layout_residual(reflected, points)
+    mirrored, _ = _layout_residual(reflected, points)
     if mirrored < residual and len(np.intersect1d(indices, MIRRORED_LANDMARKS[indices])) > len(indices) // 2:
         raise LandmarkError(
             f"landmarks are mirrored: their left and right are swapped (the mirror image of a face fits them "
@@ -766,7 +747,7 @@ def _check_layout(aligned, points, indices, reference_points, path) -> None:
             path,
         )
     if residual > LAYOUT_RESIDUAL:
-        worst = indices[np.argsort(np.linalg.norm(aligned - points, axis=1))[::-1][:3]]
+        worst = indices[np.argsort(misses)[::-1][:3]]
         raise LandmarkError(
             f"landmarks do not have a face's layout: after the best scale, rotation and shift they are "
             f"{100 * residual:.0f} % of their spread from a face's, more than {100 * LAYOUT_RESIDUAL:.0f} % "
