@@ -6,11 +6,8 @@ import pytest
 
 import facecore
 from facecore import evaluate
-from facecore.gradients import face_normals
-from facecore.registration import WELD_TOLERANCE, weld_by_position
 
-from conftest import non_degenerate
-from real_heads import CREATURES, HEADS, head_path
+from real_heads import CREATURES, HEADS, head_path, likeness, seam_crack, turned_triangles
 
 pytestmark = pytest.mark.skipif(not HEADS, reason="the real test heads are not in tests/heads")
 
@@ -24,17 +21,6 @@ def registered(model):
         face = facecore.load_face(path)
         found[name] = face, facecore.register(face, model, path=path)
     return found
-
-
-def seam_crack(face, vertices):
-    """How far the blend moved apart vertices that are one point of the artist's mesh (copies
-    at a UV seam or a material border), at most, over its diagonal."""
-    welded = weld_by_position(face.vertices, WELD_TOLERANCE * face.diagonal)
-    order = np.argsort(welded, kind="stable")
-    first = np.r_[0, np.flatnonzero(np.diff(welded[order])) + 1]
-    leader = np.repeat(order[first], np.diff(np.r_[first, len(order)]))
-    moved = vertices - face.vertices
-    return float(np.linalg.norm(moved[order] - moved[leader], axis=1).max() / face.diagonal)
 
 
 def test_every_head_registers_without_folds_in_its_own_units(registered):
@@ -51,14 +37,12 @@ def test_a_head_as_the_artistic_face(name, registered, model, held_out):
     face, registration = registered[name]
     blend = facecore.IdentityBlend(model, held_out, registration)
     assert np.abs(blend.at(1.0).vertices - face.vertices).max() <= 1e-9 * face.diagonal, "t = 1 is the artist's mesh"
-    guarded = non_degenerate(face.vertices, face.faces)
-    rest = face_normals(face.vertices, face.faces)
     for t in (0.5, 0.0):
         result = blend.at(t)
         assert result.faces is face.faces and result.uv is face.uv
         assert (result.texture is None) == (face.texture is None)
-        turned = (np.einsum("ij,ij->i", rest, face_normals(result.vertices, face.faces)) <= 0) & guarded
-        assert turned.sum() <= max(2, 0.005 * len(face.faces)), (name, t, int(turned.sum()))
+        turned = turned_triangles(face, result.vertices)
+        assert turned <= max(2, 0.005 * len(face.faces)), (name, t, turned)
         assert seam_crack(face, result.vertices) < 1e-9, (name, t)
         size = np.linalg.norm(np.ptp(result.vertices, axis=0)) / face.diagonal
         assert 0.8 < size < 1.25, (name, t, size)
@@ -74,18 +58,9 @@ def test_the_person_is_recognisable_in_the_creature(name, registered, model):
     if name not in registered:
         pytest.skip(f"{name} is not in tests/heads")
     _, registration = registered[name]
-    humans = evaluate.held_out_humans(model, 20)
-    marks = model.reference.landmarks
-    results = np.array([facecore.IdentityBlend(model, human, registration).vertices_at(0.0) for human in humans])
-    observer = evaluate.ProportionObserver.of_population(model.reference)
-    truth = np.array([evaluate.proportions(h.vertices[marks]) for h in humans])
-    rate = evaluate.recognition_rates(observer, truth, np.array([[evaluate.proportions(r[marks]) for r in results]]))
-    print(f"{name}: recognised in {100 * rate.mean():.1f} ± {100 * rate.std():.1f} % of the trials")
-    assert rate.mean() >= 0.8
-    creature = registration.face.vertices
-    to_creature = np.linalg.norm(results - creature, axis=2).mean(axis=1)
-    to_human = np.array([np.linalg.norm((r - r.mean(0)) - (h.vertices - h.vertices.mean(0)), axis=1).mean()
-                         for r, h in zip(results, humans)])
+    rates, to_creature, to_human = likeness(model, registration, evaluate.held_out_humans(model, 20))
+    print(f"{name}: recognised in {100 * rates.mean():.1f} ± {100 * rates.std():.1f} % of the trials")
+    assert rates.mean() >= 0.8
     assert to_creature.mean() < to_human.mean()
     assert (to_creature < to_human).mean() >= 0.8
 

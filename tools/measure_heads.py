@@ -25,29 +25,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import facecore  # noqa: E402
 from facecore import evaluate  # noqa: E402
-from facecore.registration import WELD_TOLERANCE, weld_by_position  # noqa: E402
-from real_heads import HEADS, head_path  # noqa: E402
-
-from conftest import non_degenerate  # noqa: E402
-
-
-def turned(before, after, faces):
-    from facecore.gradients import face_normals
-
-    flipped = np.einsum("ij,ij->i", face_normals(before, faces), face_normals(after, faces)) <= 0
-    return int((flipped & non_degenerate(before, faces)).sum())
-
-
-def crack(face, result):
-    """How far the blend moved apart copies of one point of the artist's mesh, over its diagonal."""
-    result = result - face.vertices
-    welded = weld_by_position(face.vertices, WELD_TOLERANCE * face.diagonal)
-    spread = np.zeros(welded.max() + 1)
-    centre = np.zeros((welded.max() + 1, 3))
-    np.add.at(centre, welded, result)
-    centre /= np.bincount(welded)[:, None]
-    np.maximum.at(spread, welded, np.linalg.norm(result - centre[welded], axis=1))
-    return float(spread.max() / face.diagonal)
+from real_heads import HEADS, head_path, likeness, seam_crack, turned_triangles  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -58,9 +36,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     model = facecore.load_model()
-    observer = evaluate.ProportionObserver.of_population(model.reference)
     humans = evaluate.held_out_humans(model, args.humans)
-    human_features = np.array([evaluate.proportions(h.vertices[model.reference.landmarks]) for h in humans])
     rows = []
     for name in args.names or HEADS:
         path = head_path(name)
@@ -74,24 +50,12 @@ def main(argv=None) -> int:
                "folds_relaxed": registration.turned,
                "fit_distance_pct": round(100 * registration.relative_distance, 3)}
         kwargs = {} if args.mode is None else {"mode": args.mode}
-        results = []
-        for index, human in enumerate(humans):
-            blend = facecore.IdentityBlend(model, human, registration, **kwargs)
-            if index == 0:
-                for t in (1.0, 0.5, 0.0):
-                    own = blend.at(t)
-                    row[f"t{t:g}"] = {"turned": turned(face.vertices, own.vertices, face.faces),
-                                      "crack_pct": round(100 * crack(face, own.vertices), 5),
-                                      "size_ratio": round(float(np.linalg.norm(np.ptp(own.vertices, axis=0))
-                                                                / face.diagonal), 4)}
-            results.append(blend.vertices_at(0.0))
-        results = np.array(results)
-        features = np.array([evaluate.proportions(r[model.reference.landmarks]) for r in results])
-        rates = evaluate.recognition_rates(observer, human_features, features[None])
-        artistic = registration.face.vertices
-        to_creature = np.linalg.norm(results - artistic, axis=2).mean(axis=1)
-        to_human = np.array([np.linalg.norm((r - r.mean(0)) - (h.vertices - h.vertices.mean(0)), axis=1).mean()
-                             for r, h in zip(results, humans)])
+        blend = facecore.IdentityBlend(model, humans[0], registration, **kwargs)
+        for t in (1.0, 0.5, 0.0):
+            own = blend.at(t).vertices
+            row[f"t{t:g}"] = {"turned": turned_triangles(face, own), "crack_pct": round(100 * seam_crack(face, own), 5),
+                              "size_ratio": round(float(np.linalg.norm(np.ptp(own, axis=0)) / face.diagonal), 4)}
+        rates, to_creature, to_human = likeness(model, registration, humans, **kwargs)
         row["likeness_pct"] = round(100 * float(rates.mean()), 1)
         row["likeness_std"] = round(100 * float(rates.std()), 1)
         row["closer_to_creature"] = int((to_creature < to_human).sum())
