@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-EXPORT_UNITS = ("m", "cm")
 EXIT_ERROR = 1
 EXIT_INTERNAL = 3
 
@@ -95,17 +94,17 @@ def _registered(path, model, landmarks=None, face=None):
 
 def _command_register(args) -> int:
     import facecore
-    from facecore.frames import UNITS
+    from facecore.frames import export_scale
 
     facecore.meshio.check_output_path(args.output)
     reference = facecore.load_reference()
-    _load_checked(args.mesh, args.landmarks)
-    face, registration = _registered(args.mesh, reference, args.landmarks)
+    loaded = _load_checked(args.mesh, args.landmarks)
+    face, registration = _registered(args.mesh, reference, args.landmarks, face=loaded)
     if registration is None:
         facecore.save_obj(face, args.output)
         print(f"{args.mesh} is in the reference topology already; wrote it unchanged to {args.output}")
         return 0
-    facecore.save_obj(face, args.output, scale=UNITS[args.units])
+    facecore.save_obj(face, args.output, scale=export_scale(False, args.units))
     diagonal = face.diagonal
     print(
         f"wrote {args.output} in {args.units}: the input read as {registration.frame.describe()}; median distance "
@@ -119,7 +118,7 @@ def _command_register(args) -> int:
 def _command_blend(args) -> int:
     import facecore
     from facecore.blend import check_threshold
-    from facecore.frames import UNITS
+    from facecore.frames import export_scale
 
     check_threshold(args.threshold)
     facecore.blend.check_amount(args.human_hue)
@@ -136,11 +135,10 @@ def _command_blend(args) -> int:
         artistic = registration if registration is not None and not args.reference_topology else face
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
+    written = facecore.save_obj(result, args.output, scale=export_scale(blend.own_mesh is not None, args.units))
     if blend.own_mesh is not None:
-        written = facecore.save_obj(result, args.output)
         units = f"on the artist's own mesh, in its own units ({blend.own_mesh.frame.describe()})"
     else:
-        written = facecore.save_obj(result, args.output, scale=UNITS[args.units])
         units = f"in {args.units}"
     counts = blend.selection(args.threshold).transferred
     detail = ", ".join(f"{name} {count}" for name, count in counts.items()) if args.mode == "ie" else args.mode
@@ -329,6 +327,7 @@ def _command_app(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from facecore.blend import MODES
     from facecore.evaluate import DEFAULT_HUMANS, DEFAULT_QUESTIONNAIRES, DEFAULT_TEXTURE_HUMANS, DEFAULT_THRESHOLDS
+    from facecore.frames import EXPORT_UNITS
     from facecore.model import DEFAULT_FACES
 
     parser = argparse.ArgumentParser(

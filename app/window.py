@@ -620,9 +620,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             if not path:
                 return None
         try:
-            # A result in the reference topology is written at true size in metres, as engines and
-            # Blender read OBJ; one on the artist's own mesh in the artist's own units.
-            scale = 1.0 if self.blend.own_mesh is not None else facecore.frames.UNITS["m"]
+            scale = facecore.frames.export_scale(self.blend.own_mesh is not None)
             written = facecore.save_obj(self.blend.at(self.threshold), path, scale=scale)
         except Exception as error:
             self._error(error)

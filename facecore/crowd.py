@@ -35,7 +35,7 @@ from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save
 from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import is_reference_topology, require_reference_topology
-from .frames import UNITS
+from .frames import export_scale
 from .registration import Registration, canonical_face, register
 from .rotations import compose_gradients
 from .skin import skin_colours, texture_seed
@@ -470,8 +470,8 @@ def make_crowd(
     png_level : int
         zlib level of the character textures.
     units : {"m", "cm"}
-        Units of characters in the reference topology (``frames.UNITS``); characters on the
-        artist's own mesh keep the artist's own units and frame.
+        Units of characters in the reference topology (``frames.export_scale``); characters on
+        the artist's own mesh keep the artist's own units and frame.
 
     Returns
     -------
@@ -499,6 +499,7 @@ def make_crowd(
     style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic)
     if style.model is not model:
         raise ParameterError("the prepared style was made for another model")
+    scale = export_scale(style.own_mesh is not None, units)
     workers = max(1, min(int(workers or default_workers()), len(humans) - 1))
     if workers > 1 and not _fork_is_safe():
         workers = 1
@@ -508,7 +509,6 @@ def make_crowd(
     try:
         folder.mkdir(exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=".crowd-", suffix=".part", dir=folder))
-        scale = 1.0 if style.own_mesh is not None else UNITS[units]
         _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None, scale)
         written: list[list[Path]] = [[] for _ in humans]
         previews: list = [None] * len(humans)

@@ -25,8 +25,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import ParameterError
+
 UNITS = {"m": 0.01, "dm": 0.1, "in": 1 / 2.54, "cm": 1.0, "mm": 10.0}
 """Own units per centimetre: a length of 1 cm is this many units of the mesh's own."""
+EXPORT_UNITS = ("m", "cm")
+
+
+def export_scale(on_own_mesh: bool, units: str = "m") -> float:
+    """The scale to write a result with (``meshio.save_obj``): a result on the artist's own mesh is
+    in the artist's units and frame already; one in the reference topology is canonical, written
+    in ``units`` (metres by default: true size, as Blender and game engines read OBJ)."""
+    if units not in EXPORT_UNITS:
+        raise ParameterError(f"units must be one of {', '.join(EXPORT_UNITS)}, got {units!r}")
+    return 1.0 if on_own_mesh else UNITS[units]
 
 
 def _axis_rotations() -> np.ndarray:
