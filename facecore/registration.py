@@ -641,7 +641,7 @@ def register(
     mesh = trimesh.Trimesh(canonical.vertices, canonical.faces[kept], process=False)
     surface = _Surface(mesh)
     if progress:
-        progress(0.05, f"aligned to the landmarks ({frame.describe()})")
+        progress(0.05, f"aligned to the landmarks, read as {frame.describe()}")
     stages = (lambda fraction, message: progress(0.05 + 0.8 * fraction, message)) if progress else None
     fit = _fit_for(reference)
     fitted, converged = fit.fit(start, surface, vertices, points, scale, stages)
