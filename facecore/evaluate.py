@@ -182,9 +182,7 @@ class ProportionObserver:
         seen_human = (self.look(human, rng) - self.mean) / self.scale
         seen = self.look(candidates, rng)
         deviations = (seen - seen.mean(axis=-2, keepdims=True)) / self.scale
-        cosine = _cosine(seen_human[..., None, :], deviations)
-        tied = cosine >= cosine.max(axis=-1, keepdims=True) - TIE_TOLERANCE
-        return np.where(tied, rng.random(cosine.shape), -1.0).argmax(axis=-1)
+        return pick_highest(_cosine(seen_human[..., None, :], deviations), rng)
 
     def describe(self) -> dict:
         """The definition as plain data (for the report)."""
@@ -230,10 +228,31 @@ def recognition_rates(
     """
     humans = np.asarray(humans, np.float64)
     results = np.asarray(results, np.float64)
-    count = humans.shape[0]
-    check_counts(count, questionnaires=questionnaires)
-    styles = results.shape[0]
     rng = np.random.default_rng(seed)
+    shown = draw_trials(humans.shape[0], results.shape[0], questionnaires, rng)
+    picks = observer.choose(np.broadcast_to(humans, shown.shape[:-1] + humans.shape[1:]),
+                            trial_candidates(results, shown), rng)
+    return (picks == 0).mean(axis=-1)
+
+
+def draw_trials(count: int, styles: int, questionnaires: int, rng: np.random.Generator) -> np.ndarray:
+    """The humans every trial of every questionnaire shows: each human's own result and those of
+    two other humans drawn at random (the questionnaires' one draw, shared by every observer).
+
+    Parameters
+    ----------
+    count : int
+        Humans H (at least 3).
+    styles, questionnaires : int
+    rng : numpy.random.Generator
+        A fresh ``default_rng(seed)``: the same seed gives the same distractors.
+
+    Returns
+    -------
+    shown : (Q, S, H, 3) int64
+        Indices of the humans whose results are the candidates, the trial's own human first.
+    """
+    check_counts(count, questionnaires=questionnaires)
     shape = (questionnaires, styles, count)
     # Two distinct distractors among the other humans: draw from H − 1 and H − 2 slots and shift.
     first = rng.integers(0, count - 1, shape)
@@ -242,10 +261,19 @@ def recognition_rates(
     others = np.stack([first, second], axis=-1)
     own = np.arange(count)
     others += others >= own[:, None]
-    shown = np.concatenate([np.broadcast_to(own[:, None], shape + (1,)), others], axis=-1)
-    candidates = results[np.arange(styles)[None, :, None, None], shown]
-    picks = observer.choose(np.broadcast_to(humans, shape + humans.shape[1:]), candidates, rng)
-    return (picks == 0).mean(axis=-1)
+    return np.concatenate([np.broadcast_to(own[:, None], shape + (1,)), others], axis=-1)
+
+
+def trial_candidates(results: np.ndarray, shown: np.ndarray) -> np.ndarray:
+    """The candidates (Q, S, H, 3, ...) of every trial: ``results`` (S, H, ...) at ``draw_trials``' indices."""
+    return results[np.arange(results.shape[0])[None, :, None, None], shown]
+
+
+def pick_highest(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Index (...) of the highest of ``scores`` (..., C) along the last axis, ties (within
+    ``TIE_TOLERANCE``) broken uniformly at random (every observer's rule)."""
+    tied = scores >= scores.max(axis=-1, keepdims=True) - TIE_TOLERANCE
+    return np.where(tied, rng.random(scores.shape), -1.0).argmax(axis=-1)
 
 
 def geometry_distance(vertices: np.ndarray, artistic: np.ndarray) -> np.ndarray:
