@@ -179,7 +179,7 @@ def _command_crowd(args) -> int:
     bar = _ProgressBar("making the crowd")
     try:
         result = make_crowd(model, artistic, humans, args.threshold, args.output, workers=args.workers,
-                            progress=bar, sheet=render_crowd, units=args.units)
+                            progress=bar, sheet=render_crowd, units=args.units, mode=args.mode)
     finally:
         bar.close()
     print(
@@ -233,6 +233,17 @@ def _command_dataset_sheet(args) -> int:
     return 0
 
 
+def _print_equal_table(evaluate, methods, title: str, level_name: str, levels, rates, percent: bool) -> None:
+    """One equal-retention table: a row per level, a column per method, mean +/- std over questionnaires."""
+    if title:
+        print(title)
+    print(f"  {level_name:>8s}  " + "".join(f"{evaluate.method_label(m):>24s}" for m in methods))
+    for i, level in enumerate(levels):
+        cells = "".join(f"{100 * rates[m, :, i].mean():14.1f} +/- {100 * rates[m, :, i].std():4.1f} %"
+                        for m in range(len(methods)))
+        print(f"  {100 * level:6.2f} %  {cells}" if percent else f"  {level:8.4f}  {cells}")
+
+
 def _command_evaluate(args) -> int:
     import importlib.resources
     import shlex
@@ -245,6 +256,10 @@ def _command_evaluate(args) -> int:
     started = time.perf_counter()
     evaluate.check_counts(args.humans, args.texture_humans, args.questionnaires)
     thresholds = evaluate.check_thresholds(args.thresholds)
+    if args.network:
+        from app.recognition import check_available
+
+        check_available()
     loaded = {path: _load_checked(path) for path in args.artistic or ()}
     evaluate.check_report_folder(args.output)
     model = _load_model(args)
@@ -257,25 +272,53 @@ def _command_evaluate(args) -> int:
                 with importlib.resources.as_file(demo_mesh_path(name)) as file:
                     styles.append(_registered(file, model)[0])
     humans = evaluate.held_out_humans(model, args.humans, args.texture_humans)
+    network = None
+    if args.network:
+        from app.recognition import NetworkObserver
+
+        network = NetworkObserver(model.reference)
     bar = _ProgressBar("evaluating")
     try:
         result = evaluate.evaluate(model, humans, styles, thresholds=thresholds, questionnaires=args.questionnaires,
-                                   seed=args.seed, progress=bar)
+                                   seed=args.seed, network=network, progress=bar)
     finally:
         bar.close()
+        if network is not None:
+            network.close()
     equal = evaluate.equal_retention(result)
+    equal_network = evaluate.equal_retention(result, measure="network") if result.has_network else None
     command = "embody " + shlex.join(args.argv)
-    paths = evaluate.write_report(result, args.output, equal, command=command)
+    paths = evaluate.write_report(result, args.output, equal, command=command, equal_network=equal_network)
     rates = result.recognition_rate()
+    methods = result.methods
+    observer = "the proportion observer's " if result.has_network else ""
     print(f"{len(humans)} humans x {len(styles)} styles, {args.questionnaires} questionnaires; "
-          f"recognition (mean +/- std) at equal geometric style retention:")
-    print("  distance  " + "".join(f"{evaluate.METHOD_LABELS[m]:>24s}" for m in result.methods))
-    for i, level in enumerate(equal.levels):
-        cells = "".join(f"{100 * equal.recognition[m, :, i].mean():14.1f} +/- {100 * equal.recognition[m, :, i].std():4.1f} %"
-                        for m in range(len(result.methods)))
-        print(f"  {100 * level:6.2f} %  {cells}")
-    at_zero = "".join(f"{evaluate.METHOD_LABELS[m]} {100 * rates[i, :, 0].mean():.1f} %, " for i, m in enumerate(result.methods))
+          f"{observer}recognition (mean +/- std) at equal geometric style retention:")
+    _print_equal_table(evaluate, methods, "", "distance", equal.levels, equal.recognition, True)
+    at_zero = "".join(f"{evaluate.method_label(m)} {100 * rates[i, :, 0].mean():.1f} %, " for i, m in enumerate(methods))
     print(f"  at t={result.thresholds[0]:g}: {at_zero.rstrip(', ')}")
+    if result.has_network:
+        _print_equal_table(evaluate, methods, "the network observer's recognition at equal geometric style retention:",
+                           "distance", equal.levels, equal.network_recognition, True)
+        network_rates = result.network_recognition_rate()
+        at_zero = "".join(f"{evaluate.method_label(m)} {100 * network_rates[i, :, 0].mean():.1f} %, "
+                          for i, m in enumerate(methods))
+        print(f"  at t={result.thresholds[0]:g}: {at_zero.rstrip(', ')}")
+        _print_equal_table(evaluate, methods, "the proportion observer's recognition at equal network style distance "
+                           "d(result, artistic):", "d", equal_network.levels, equal_network.recognition, False)
+        _print_equal_table(evaluate, methods, "the network observer's recognition at equal network style distance "
+                           "d(result, artistic):", "d", equal_network.levels, equal_network.network_recognition, False)
+        style = result.network_style_rate()
+        if style is None:
+            print("the network's style question (which style was it made from?): trivial with one style")
+        else:
+            cells = ", ".join(f"{evaluate.method_label(m)} {100 * style[i, 0]:.1f} %" for i, m in enumerate(methods))
+            print(f"the network tells which of the {len(styles)} styles a result was made from "
+                  f"(chance {100 / len(styles):.1f} %), at t={result.thresholds[0]:g}: {cells}")
+        timing = result.network_observer.get("seconds_per_face", {})
+        if timing:
+            print(f"network observer: {result.network_observer.get('faces_described', 0)} faces, "
+                  f"{1000 * timing['render']:.0f} ms render + {1000 * timing['descriptor']:.0f} ms descriptor per face")
     print(f"wrote {', '.join(str(p) for p in paths)} in {time.perf_counter() - started:.0f} s "
           f"(measurement {result.seconds:.0f} s)")
     return 0
@@ -325,7 +368,8 @@ def _command_app(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from facecore.blend import MODES
+    from facecore.blend import DEFAULT_MODE, MODES
+    from facecore.crowd import CROWD_MODES
     from facecore.evaluate import DEFAULT_HUMANS, DEFAULT_QUESTIONNAIRES, DEFAULT_TEXTURE_HUMANS, DEFAULT_THRESHOLDS
     from facecore.frames import EXPORT_UNITS
     from facecore.model import DEFAULT_FACES
@@ -348,7 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     blend.add_argument("--artistic", metavar="MESH", help="the artistic face (style)")
     blend.add_argument("--demo", action="store_true", help="use the embedded demo faces for what is not given")
     blend.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
-    blend.add_argument("--mode", choices=MODES, default="ie", help="ie (default), or the linear/transfer baselines")
+    blend.add_argument("--mode", choices=MODES, default=DEFAULT_MODE,
+                       help=f"{DEFAULT_MODE} (default), ie (the paper's identity engineering), "
+                            "or the linear/transfer baselines")
     blend.add_argument("--human-hue", type=float, default=0.0, metavar="W",
                        help="move the hue toward the human's by W² (0 keeps the artistic hue)")
     blend.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
@@ -364,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     crowd.add_argument("--humans", required=True, metavar="DIR_OR_N",
                        help="a folder of human meshes, or a number of held-out sampled humans")
     crowd.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
+    crowd.add_argument("--mode", choices=CROWD_MODES, default=DEFAULT_MODE,
+                       help=f"{DEFAULT_MODE} (default) or ie (the paper's identity engineering)")
     crowd.add_argument("--workers", type=int, help="processes (default: every core)")
     crowd.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
     crowd.add_argument("--reference-topology", action="store_true",
@@ -398,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
     sheet.add_argument("--resolution", type=int, default=512, help="texture size of the sheet's skins")
     sheet.set_defaults(run=_command_dataset_sheet)
 
-    evaluation = commands.add_parser("evaluate", help="measure identity against style retention for the three methods")
+    evaluation = commands.add_parser("evaluate", help="measure identity against style retention for every method")
     evaluation.add_argument("--humans", type=int, default=DEFAULT_HUMANS, metavar="N",
                             help=f"held-out humans (default {DEFAULT_HUMANS})")
     evaluation.add_argument("--artistic", nargs="+", metavar="MESH",
@@ -411,6 +459,11 @@ def build_parser() -> argparse.ArgumentParser:
                             help=f"questionnaires for the recognition rate's mean and spread (default {DEFAULT_QUESTIONNAIRES})")
     evaluation.add_argument("--seed", type=int, default=0, help="seed of the questionnaires (default 0)")
     evaluation.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    evaluation.add_argument("--network", action="store_true",
+                            help="also judge with a second observer, a real face-recognition network (dlib's "
+                                 "ResNet on front-on renders, grey and textured): its recognition and its style "
+                                 "distance, and both observers at equal geometric and at equal network distance "
+                                 "(about 0.1 s per result; needs pip install \"embody[evaluate]\")")
     evaluation.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
                             help="report folder (evaluation.json, .csv, .png)")
     evaluation.set_defaults(run=_command_evaluate)

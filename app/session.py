@@ -5,7 +5,7 @@ The file is small JSON, written atomically::
     {"embody_session": 1,
      "human": {"path": "faces/anna.ply", "landmarks": {"ibug68": {"36": [x, y, z], ...}}},
      "artistic": null,
-     "threshold": 0.4, "mode": "ie", "human_hue": 0.0}
+     "threshold": 0.4, "mode": "imprint", "human_hue": 0.0}
 
 A face of ``null`` is the embedded demo face. Paths are stored relative to the session file's
 folder (so a project folder can move) and absolute as a fallback. Landmarks are stored inline, so
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecore.blend import MODES, check_amount, check_threshold
+from facecore.blend import DEFAULT_MODE, MODES, check_amount, check_threshold
 from facecore.errors import EmbodyError, SessionError
 from facecore.meshio import atomic_file
 from facecore.registration import LandmarkError, parse_landmarks
@@ -125,7 +125,7 @@ def read_session(path: str | os.PathLike) -> Session:
         raise SessionError(f"not a session file ({error})", path) from None
     if not isinstance(data, dict) or data.get("embody_session") != FORMAT:
         raise SessionError(f"not an embody session (format {FORMAT})", path)
-    mode = data.get("mode", "ie")
+    mode = data.get("mode", DEFAULT_MODE)
     if mode not in MODES:
         raise SessionError(f"mode must be one of {', '.join(MODES)}, got {mode!r}", path)
     try:

@@ -22,6 +22,7 @@ import numpy as np
 # pyvista loads its plotting package (and matplotlib) lazily, so it is named here.
 import facecore  # isort: skip
 import pyvista.plotting  # noqa: F401  isort: skip
+from facecore.blend import MODE_LABELS  # isort: skip
 from facecore.errors import CancelledError  # isort: skip
 from facecore.reference import is_reference_topology  # isort: skip
 from facecore.registration import sidecar_landmarks, sidecar_path  # isort: skip
@@ -37,7 +38,6 @@ if TYPE_CHECKING:
 SLIDER_STEPS = 1000
 HUE_STEPS = 100
 SETTLE_MS = 120  # a drag that pauses this long shows the full result
-MODE_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
 MESH_FILTER = f"Meshes ({' '.join('*' + suffix for suffix in facecore.meshio.MESH_SUFFIXES)});;All files (*)"
 RECENT_LIMIT = 8
 ROLES = ("human", "artistic")
@@ -101,8 +101,8 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.resize(1500, 680)
         self.model, self.human, self.artistic = model, human, artistic
         self.sources: dict[str, FaceSource | None] = {"human": None, "artistic": None, **(sources or {})}
-        self.mode, self.human_hue = "ie", 0.0
-        self.blend = facecore.IdentityBlend(model, human, artistic)
+        self.mode, self.human_hue = facecore.DEFAULT_MODE, 0.0
+        self.blend = facecore.IdentityBlend(model, human, artistic, mode=self.mode)
         self.settings = settings if settings is not None else QtCore.QSettings("embody", "embody")
         self.undo_stack = QtGui.QUndoStack(self)
         self.task: BackgroundTask | None = None
@@ -112,7 +112,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.drag_preview = True
         self._texture_stale = False
         self._restoring = False
-        self._committed = {"threshold": threshold, "mode": "ie", "human_hue": 0.0}
+        self._committed = {"threshold": threshold, "mode": self.mode, "human_hue": 0.0}
 
         central = QtWidgets.QWidget(self)
         layout = QtWidgets.QVBoxLayout(central)
@@ -168,7 +168,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.mode_box = QtWidgets.QComboBox(parent)
         for mode, label in MODE_LABELS.items():
             self.mode_box.addItem(label, mode)
-        self.mode_box.setToolTip("identity engineering, or the paper's baselines to compare with")
+        self.mode_box.setToolTip("the imprint (the default), the paper's identity engineering, or its baselines to compare with")
         controls.addWidget(self.mode_box)
         self.hue_slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, parent)
         self.hue_slider.setRange(0, HUE_STEPS)

@@ -11,7 +11,7 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 """
 
 from . import jit  # noqa: F401  (numba's configuration, before any kernel runs)  isort: skip
-from .blend import MODES, IdentityBlend, Selection
+from .blend import DEFAULT_MODE, MODES, IdentityBlend, Selection
 from .demo import demo_faces
 from .errors import (
     DatasetError,
@@ -31,6 +31,7 @@ from .reference import Reference, load_reference
 from .registration import LandmarkError, Registration, RegistrationError, read_landmarks, register
 
 __all__ = [
+    "DEFAULT_MODE",
     "MODES",
     "DatasetError",
     "EmbodyError",

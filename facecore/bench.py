@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
-from .blend import STAGES, IdentityBlend
+from .blend import DEFAULT_MODE, STAGES, IdentityBlend
 from .demo import demo_faces
 from .gradients import gradient_operator
 from .model import GEOMETRY_SPACES, FaceModel, build_model, read_model, save_model
@@ -98,6 +98,9 @@ def run_benchmark(
 ) -> dict:
     """Measure the slider update and the model's build, load and memory.
 
+    Identity engineering's update is measured stage by stage against the plain path; the default
+    mode's is measured in the same rounds, interleaved with it, and reported as a ratio.
+
     Parameters
     ----------
     model : FaceModel
@@ -117,7 +120,8 @@ def run_benchmark(
     human, artistic = demo_faces()
     rng = np.random.default_rng(seed)
     with threadpool_limits(limits=1):
-        blend = IdentityBlend(model, human, artistic)
+        blend = IdentityBlend(model, human, artistic, mode="ie")
+        default = IdentityBlend(model, human, artistic)
         plain = PlainBlend(blend)
         sweep = np.linspace(1.0, 0.0, SWEEP_STEPS)
         agreement = max(
@@ -129,14 +133,20 @@ def run_benchmark(
             blend.vertices_at(t)
             blend.texture_at(t)
 
+        def default_full_update(t):
+            default.vertices_at(t)
+            default.texture_at(t)
+
         core_sweep, core_stages, plain_sweep, jumps = [], {s: [] for s in GEOMETRY_STAGES}, [], []
         full_sweep, full_stages, full_jumps = [], {s: [] for s in STAGES}, []
+        default_sweep, default_full = [], []
         for _ in range(rounds):
             total, stages = _timed_updates(blend.vertices_at, sweep, lambda: blend.timings)
             core_sweep += total
             for stage in GEOMETRY_STAGES:
                 core_stages[stage] += stages[stage]
             plain_sweep += _timed_updates(plain.vertices_at, sweep)[0]
+            default_sweep += _timed_updates(default.vertices_at, sweep)[0]
             jumps += _timed_updates(blend.vertices_at, rng.uniform(0.0, 1.0, JUMPS))[0]
             if blend.artistic_texture is not None:
                 total, stages = _timed_updates(full_update, sweep, lambda: blend.timings)
@@ -144,6 +154,7 @@ def run_benchmark(
                 for stage in STAGES:
                     full_stages[stage] += stages[stage]
                 full_jumps += _timed_updates(full_update, rng.uniform(0.0, 1.0, JUMPS))[0]
+                default_full += _timed_updates(default_full_update, sweep)[0]
         rhs = np.ascontiguousarray(model.solver.right_hand_side(blend.features_at(0.5).gradients())[1:])
         out = np.empty_like(rhs)
         bare = []
@@ -173,10 +184,18 @@ def run_benchmark(
             "jumps": _summary(full_jumps),
             "texture_size": list(blend.texture_image.shape[:2]),
         }
+    report["default_mode"] = {"mode": DEFAULT_MODE, "sweep": _summary(default_sweep)}
+    if default_full:
+        report["default_mode"]["full_update_sweep"] = _summary(default_full)
     report["ratios"] = {
+        "default_over_ie_sweep": report["default_mode"]["sweep"]["median_ms"] / report["sweep"]["median_ms"],
         "sweep_over_bare": report["sweep"]["median_ms"] / report["bare_back_substitution"]["median_ms"],
         "plain_over_sweep": report["plain_reference_sweep"]["median_ms"] / report["sweep"]["median_ms"],
     }
+    if default_full:
+        report["ratios"]["default_over_ie_full"] = (
+            report["default_mode"]["full_update_sweep"]["median_ms"] / report["full_update"]["sweep"]["median_ms"]
+        )
 
     say("cache load")
     with tempfile.TemporaryDirectory() as folder:
@@ -207,7 +226,7 @@ def format_report(report: dict) -> str:
     lines = [
         f"mesh: {report['mesh']['vertices']} vertices, {report['mesh']['triangles']} triangles; "
         f"model of {report['model']['faces']} faces, {report['model']['file_mb']:.0f} MB on disk",
-        "geometry update .at(t):",
+        "identity engineering's geometry update .at(t):",
         row("slider sweep (1 -> 0, 200 steps)", report["sweep"]),
         *[row(f"  {stage}", summary) for stage, summary in report["sweep_stages"].items()],
         row("random jumps", report["jumps"]),
@@ -227,6 +246,13 @@ def format_report(report: dict) -> str:
             if "full_update" in report
             else []
         ),
+        f"default mode ({report['default_mode']['mode']}), same rounds:",
+        row("geometry, slider sweep", report["default_mode"]["sweep"]),
+        *([row("geometry + texture, slider sweep", report["default_mode"]["full_update_sweep"])]
+          if "full_update_sweep" in report["default_mode"] else []),
+        f"  {report['default_mode']['mode']} / identity engineering: geometry "
+        f"{report['ratios']['default_over_ie_sweep']:.2f}x"
+        + (f", full {report['ratios']['default_over_ie_full']:.2f}x" if "default_over_ie_full" in report["ratios"] else ""),
         f"model: geometry {report['model']['memory_mb']:.0f} MB + texture {report['model']['texture_memory_mb']:.0f} MB"
         " in memory",
         row("cache load", report["model"]["cache_load"]),

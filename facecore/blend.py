@@ -1,6 +1,15 @@
-"""Identity engineering: the slider's blend of a human's identity into an artistic face.
+"""The slider's blend of a human's identity into an artistic face: the imprint (the default), the
+paper's identity engineering, and the paper's two baselines.
 
-Per space (log R, S, texture): project both faces, keep the artistic face's residue, score the
+**Imprint** (``"imprint"``, docs/method.md): the human's deformation from the average face is
+applied on top of the artistic face's own gradients, F̃ = F_h^a · F_c, each triangle taking the
+amount a = min(1, (1 − t) · g) with a gain g that is highest around the eyes, brows, nose and
+mouth. The artistic face is never projected or replaced, so all of it, its residue outside the
+human space included, is in every result; the inner face, where identity is read, takes the
+human's shape first, the head's outline last. Measured against the other three modes at equal
+style retention by two observers (docs/results.md).
+
+**Identity engineering** (``"ie"``, the paper's Algorithm 1). Per space (log R, S, texture): project both faces, keep the artistic face's residue, score the
 human's coefficients by V²/v normalised to [0, 1] per space, and take coefficient i from the
 human where its score exceeds the threshold t. Because x_c = μ + φ V_c + r_c, the result is
 
@@ -30,11 +39,20 @@ from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import require_reference_topology
 from .registration import Registration, canonical_face
-from .rotations import compose_gradients
+from .rotations import compose_gradients, compose_scaled_onto
 from .spaces import add_components
 from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
 
-MODES = ("ie", "linear", "transfer")
+MODES = ("imprint", "ie", "linear", "transfer")
+DEFAULT_MODE = "imprint"
+IMPRINT_GAIN = 10.0
+"""How many times sooner than the head's outline the inner face takes the human's deformation."""
+IMPRINT_REACH = 0.2
+"""Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
+INNER_FACE_LANDMARKS = slice(17, 68)
+"""iBUG-68 brows, nose, eyes and mouth (the jaw line, 0–16, is the outline)."""
+MODE_LABELS = {"imprint": "imprint", "ie": "identity engineering", "linear": "linear interpolation",
+               "transfer": "deformation transfer"}
 CHECKPOINT_SPACING = 12
 STAGES = ("selection", "pca", "rotations", "rhs", "solve", "texture")
 TEXTURE_SPACE = "tex"
@@ -59,6 +77,57 @@ def check_threshold(t) -> float:
 def check_amount(w) -> float:
     """Validate a human-hue amount in [0, 1]."""
     return check_unit(w, "human-hue amount")
+
+
+def imprint_gains(reference, average: np.ndarray) -> np.ndarray:
+    """Each triangle's imprint gain g = 1 + IMPRINT_GAIN · exp(−(d / IMPRINT_REACH)²).
+
+    Parameters
+    ----------
+    reference : Reference
+    average : (n, 3) float64
+        The model's average face.
+
+    Returns
+    -------
+    gains : (T,) float64
+        d is the distance of the triangle's centre on the average face from the nearest
+        inner-face landmark, in inter-ocular distances.
+    """
+    marks = average[reference.landmarks]
+    eyes = [marks[36:42].mean(axis=0), marks[42:48].mean(axis=0)]
+    interocular = np.linalg.norm(eyes[0] - eyes[1])
+    centres = average[reference.faces].mean(axis=1)
+    inner = marks[INNER_FACE_LANDMARKS]
+    nearest = np.full(len(centres), np.inf)
+    for mark in inner:
+        np.minimum(nearest, np.linalg.norm(centres - mark, axis=1), out=nearest)
+    return 1.0 + IMPRINT_GAIN * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
+
+
+class Imprint:
+    """What the imprint needs of one human, prepared once: their deformation from the average face.
+
+    Parameters
+    ----------
+    model : FaceModel
+    vertices : (n, 3) float64
+        The human, in the reference topology.
+    """
+
+    def __init__(self, model: FaceModel, vertices: np.ndarray):
+        # The human's features repaired: a turned-over triangle's rotation near π, scaled by a,
+        # would spin it through every angle on the way.
+        human = model.identity_features(vertices)
+        self.rotation = np.ascontiguousarray(human.log_rotation)
+        self.stretch = np.ascontiguousarray(human.stretch)
+        self.gains = imprint_gains(model.reference, model.average)
+        self._amounts = np.empty_like(self.gains)
+
+    def gradients(self, t: float, artistic_gradients: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The result's gradients (T, 3, 3) at t on top of the artistic face's, written into ``out``."""
+        np.minimum(1.0, (1.0 - t) * self.gains, out=self._amounts)
+        return compose_scaled_onto(self.rotation, self.stretch, self._amounts, artistic_gradients, out)
 
 
 def normalised_scores(coefficients: np.ndarray, eigenvalues: np.ndarray) -> np.ndarray:
@@ -86,8 +155,8 @@ class IdentityBlend:
         Faces in the reference topology (each with an image texture, vertex colours or neither),
         or registrations of meshes of any topology. For a registered artistic mesh the result
         can be had on the artist's own mesh (``at(t, own_mesh=True)``, the default then).
-    mode : {"ie", "linear", "transfer"}
-        Identity engineering (the method), or the paper's baselines: linear interpolation of the
+    mode : {"imprint", "ie", "linear", "transfer"}
+        The imprint (the default), the paper's identity engineering, or its baselines: linear interpolation of the
         full feature vectors with α = 1 − t, and deformation transfer F̃ = F_h^(1−t) · F_c (the
         human's gradient scaled in log R and S by 1 − t, so t = 0 is plain transfer; its texture
         adds (1 − t) of the human's tone change from the average).
@@ -103,7 +172,7 @@ class IdentityBlend:
         Seconds spent in each stage (``STAGES``) by the last update.
     """
 
-    def __init__(self, model: FaceModel, human, artistic, *, mode: str = "ie", human_hue: float = 0.0):
+    def __init__(self, model: FaceModel, human, artistic, *, mode: str = DEFAULT_MODE, human_hue: float = 0.0):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         self.own_mesh = None
@@ -127,8 +196,11 @@ class IdentityBlend:
         self.spaces = GEOMETRY_SPACES + ((TEXTURE_SPACE,) if self.artistic_texture and self.human_texture else ())
         if mode == "ie":
             self._prepare_identity_engineering()
-        elif TEXTURE_SPACE in self.spaces:
-            self._prepare_baseline_texture()
+        else:
+            if mode == "imprint":
+                self._prepare_imprint()
+            if TEXTURE_SPACE in self.spaces:
+                self._prepare_baseline_texture()
 
     def _prepare_texture(self, human_hue: float) -> None:
         space = self.model.texture
@@ -203,9 +275,13 @@ class IdentityBlend:
         self._current = {name: v.copy() for name, v in self._checkpoints[0].items()}
         self._taken = 0
 
+    def _prepare_imprint(self) -> None:
+        self._imprint = Imprint(self.model, self.human.vertices)
+        self._artistic_gradients = self.artistic_features.gradients()
+
     def _prepare_baseline_texture(self) -> None:
         space = self.model.texture
-        reference = space.average if self.mode == "transfer" else self.artistic_texture.tone
+        reference = self.artistic_texture.tone if self.mode == "linear" else space.average
         self._baseline_change = space.integrate(self.human_texture.tone - reference)
 
     def _apply(self, vectors, start: int, stop: int, sign: float) -> None:
@@ -304,6 +380,10 @@ class IdentityBlend:
             features = self.features_at(t)
             started = time.perf_counter()
             gradients = compose_gradients(features.log_rotation, features.stretch, self._gradients)
+        elif self.mode == "imprint":
+            self.timings["selection"] = self.timings["pca"] = 0.0
+            started = time.perf_counter()
+            gradients = self._imprint.gradients(t, self._artistic_gradients, self._gradients)
         else:
             self.timings["selection"] = self.timings["pca"] = 0.0
             started = time.perf_counter()

@@ -8,7 +8,7 @@ export. Worker processes are forked from the prepared parent, so they start in m
 share the model and the style instead of loading and preparing them again (docs/crowd.md has
 the measurements behind every choice here).
 
-A character is exactly ``IdentityBlend(model, human, artistic).at(t)`` (tested), computed
+A character is exactly ``IdentityBlend(model, human, artistic, mode=mode).at(t)`` (tested), computed
 without the slider's incremental machinery, which a single t does not need.
 """
 
@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from .blend import check_threshold, normalised_scores
+from .blend import DEFAULT_MODE, Imprint, check_threshold, normalised_scores
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError
 from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
@@ -42,6 +42,7 @@ from .skin import skin_colours, texture_seed
 from .spaces import add_components
 from .texture import TEXTURE_SIZE, downsample, hue_coefficients, pad_outside, reference_layout_texture, synthesise_rgb
 
+CROWD_MODES = ("imprint", "ie")
 CHARACTER_PNG_LEVEL = 1
 """zlib level of the characters' textures: the fastest that still compresses (docs/crowd.md)."""
 SHEET_NAME = "contact-sheet"
@@ -119,10 +120,14 @@ class CrowdStyle:
     artistic : Face or Registration
         As for :class:`blend.IdentityBlend`: a registration of a mesh of its own gives the
         characters on the artist's own mesh.
+    mode : {"imprint", "ie"}
+        The blend (``CROWD_MODES``; the baselines are for comparison, not for crowds).
     """
 
-    def __init__(self, model: FaceModel, artistic):
-        self.model = model
+    def __init__(self, model: FaceModel, artistic, mode: str = DEFAULT_MODE):
+        if mode not in CROWD_MODES:
+            raise ParameterError(f"a crowd's mode must be one of {', '.join(CROWD_MODES)}, got {mode!r}")
+        self.model, self.mode = model, mode
         self.own_mesh = None
         space = model.texture
         if isinstance(artistic, Registration):
@@ -136,6 +141,7 @@ class CrowdStyle:
         self.artistic = artistic
         self.centroid = artistic.vertices.mean(axis=0)
         features = model.features(artistic.vertices)
+        self._artistic_gradients = features.gradients()
         self._artistic_features = {name: features.space(name) for name in GEOMETRY_SPACES}
         self._artistic_coefficients = {
             name: model.spaces[name].project(vector) for name, vector in self._artistic_features.items()
@@ -160,6 +166,9 @@ class CrowdStyle:
 
     def _vertices(self, vertices: np.ndarray, t: float) -> np.ndarray:
         model = self.model
+        if self.mode == "imprint":
+            gradients = Imprint(model, vertices).gradients(t, self._artistic_gradients, self._gradients)
+            return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
         repaired = model.identity_features(vertices)
         blended = {}
         for name in GEOMETRY_SPACES:
@@ -175,9 +184,12 @@ class CrowdStyle:
     def _texture_change(self, tone: np.ndarray, t: float) -> np.ndarray:
         """The identity change of S and V at t as working-resolution images (2, R, R) float32."""
         space = self.model.texture
-        rows, amounts = self._taken(t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
-        change = np.zeros(space.images.shape[1] * space.images.shape[2])
-        add_components(change, space.images.reshape(space.n_components, -1), rows, amounts)
+        if self.mode == "imprint":
+            change = (1.0 - t) * space.integrate(tone - space.average).reshape(-1)
+        else:
+            rows, amounts = self._taken(t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
+            change = np.zeros(space.images.shape[1] * space.images.shape[2])
+            add_components(change, space.images.reshape(space.n_components, -1), rows, amounts)
         images = np.zeros((2, space.resolution * space.resolution), np.float32)
         images[:, space.work_map.texels] = change.reshape(2, -1)
         return images.reshape(2, space.resolution, space.resolution)
@@ -445,6 +457,7 @@ def make_crowd(
     sheet: SheetRenderer | None = None,
     png_level: int = CHARACTER_PNG_LEVEL,
     units: str = "m",
+    mode: str = DEFAULT_MODE,
 ) -> CrowdResult:
     """Blend every human into one artistic face at t and export each character.
 
@@ -472,6 +485,8 @@ def make_crowd(
     units : {"m", "cm"}
         Units of characters in the reference topology (``frames.export_scale``); characters on
         the artist's own mesh keep the artist's own units and frame.
+    mode : {"imprint", "ie"}
+        The blend (default the imprint).
 
     Returns
     -------
@@ -496,7 +511,7 @@ def make_crowd(
     names = _names(humans)
     if folder.exists() and any(isinstance(h, Path) and h.parent.resolve() == folder.resolve() for h in humans):
         raise OutputError("holds the humans' meshes; write the crowd to another folder", folder)
-    style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic)
+    style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic, mode)
     if style.model is not model:
         raise ParameterError("the prepared style was made for another model")
     scale = export_scale(style.own_mesh is not None, units)

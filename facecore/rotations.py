@@ -270,3 +270,50 @@ def symmetric_to_matrix(stretches: np.ndarray) -> np.ndarray:
         out[..., i, j] = stretches[..., k]
         out[..., j, i] = stretches[..., k]
     return out
+
+
+@numba.njit(cache=True, fastmath=True)
+def compose_scaled_onto(rotvecs, stretches, amounts, base, out):
+    """F = exp(a ω) · (I + a (S − I)) · B for every triangle, written into ``out``.
+
+    The imprint's per-update kernel: a human's deformation from the average face (ω, S), scaled
+    per triangle by a, applied on top of the artistic face's gradient B.
+
+    Parameters
+    ----------
+    rotvecs : (T, 3) float64
+    stretches : (T, 6) float64
+        Symmetric factors as xx, yy, zz, xy, xz, yz.
+    amounts : (T,) float64
+    base : (T, 3, 3) float64
+    out : (T, 3, 3) float64
+    """
+    for t in range(rotvecs.shape[0]):
+        s = amounts[t]
+        wx, wy, wz = s * rotvecs[t, 0], s * rotvecs[t, 1], s * rotvecs[t, 2]
+        a, b = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
+        r00 = 1.0 - b * (wy * wy + wz * wz)
+        r11 = 1.0 - b * (wx * wx + wz * wz)
+        r22 = 1.0 - b * (wx * wx + wy * wy)
+        r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
+        r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
+        r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
+        sxx = 1.0 + s * (stretches[t, 0] - 1.0)
+        syy = 1.0 + s * (stretches[t, 1] - 1.0)
+        szz = 1.0 + s * (stretches[t, 2] - 1.0)
+        sxy, sxz, syz = s * stretches[t, 3], s * stretches[t, 4], s * stretches[t, 5]
+        m00 = r00 * sxx + r01 * sxy + r02 * sxz
+        m01 = r00 * sxy + r01 * syy + r02 * syz
+        m02 = r00 * sxz + r01 * syz + r02 * szz
+        m10 = r10 * sxx + r11 * sxy + r12 * sxz
+        m11 = r10 * sxy + r11 * syy + r12 * syz
+        m12 = r10 * sxz + r11 * syz + r12 * szz
+        m20 = r20 * sxx + r21 * sxy + r22 * sxz
+        m21 = r20 * sxy + r21 * syy + r22 * syz
+        m22 = r20 * sxz + r21 * syz + r22 * szz
+        for j in range(3):
+            b0, b1, b2 = base[t, 0, j], base[t, 1, j], base[t, 2, j]
+            out[t, 0, j] = m00 * b0 + m01 * b1 + m02 * b2
+            out[t, 1, j] = m10 * b0 + m11 * b1 + m12 * b2
+            out[t, 2, j] = m20 * b0 + m21 * b1 + m22 * b2
+    return out

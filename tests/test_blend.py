@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import facecore
-from facecore.blend import IdentityBlend, normalised_scores
+from facecore.blend import DEFAULT_MODE, MODES, IdentityBlend, Imprint, imprint_gains, normalised_scores
 from facecore.errors import ParameterError, TopologyError
 from facecore.gradients import GeometryFeatures
 
@@ -12,7 +12,24 @@ from conftest import diagonal
 @pytest.fixture(scope="module")
 def blend(model, demo):
     human, artistic = demo
-    return IdentityBlend(model, human, artistic)
+    return IdentityBlend(model, human, artistic, mode="ie")
+
+
+@pytest.fixture(scope="module")
+def imprint(model, demo):
+    return IdentityBlend(model, *demo)
+
+
+def test_the_default_mode_is_the_imprint_and_listed_first(imprint):
+    assert DEFAULT_MODE == facecore.DEFAULT_MODE == imprint.mode == MODES[0] == "imprint"
+    assert set(MODES) == {"imprint", "ie", "linear", "transfer"}
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_every_mode_gives_the_artistic_face_at_threshold_one(model, demo, mode):
+    _, artistic = demo
+    result = IdentityBlend(model, *demo, mode=mode).at(1.0)
+    assert np.abs(result.vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
 
 
 def test_threshold_one_returns_the_artistic_face(blend, demo):
@@ -25,7 +42,7 @@ def test_threshold_one_returns_the_artistic_face(blend, demo):
 
 def test_threshold_zero_with_the_same_face_returns_it(model, demo):
     _, artistic = demo
-    same = IdentityBlend(model, artistic, artistic)
+    same = IdentityBlend(model, artistic, artistic, mode="ie")
     assert np.abs(same.at(0.0).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
 
 
@@ -88,9 +105,10 @@ def test_linear_mode_ends_are_the_two_inputs(model, demo):
 def test_transfer_mode_with_the_average_human_gives_the_artistic_face(model, demo, reference):
     _, artistic = demo
     average = facecore.Face(model.average, reference.faces, reference.uv)
-    transfer = IdentityBlend(model, average, artistic, mode="transfer")
-    for t in (0.0, 0.5, 1.0):
-        assert np.abs(transfer.at(t).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
+    for mode in ("transfer", "imprint"):
+        blend = IdentityBlend(model, average, artistic, mode=mode)
+        for t in (0.0, 0.5, 1.0):
+            assert np.abs(blend.at(t).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
 
 
 def test_transfer_mode_applies_the_human_change_on_the_artistic_face(model, demo):
@@ -102,6 +120,68 @@ def test_transfer_mode_applies_the_human_change_on_the_artistic_face(model, demo
         transfer.human_features.gradients() @ transfer.artistic_features.gradients()
     )
     assert np.allclose(moved, model.reconstruct(expected, transfer.centroid), atol=1e-9)
+
+
+def test_imprint_gains_are_highest_on_the_inner_face(model, reference):
+    gains = imprint_gains(reference, model.average)
+    assert gains.shape == (reference.n_faces,) and gains.min() >= 1.0
+    centres = model.average[reference.faces].mean(axis=1)
+    nose_tip, chin = model.average[reference.landmarks[30]], model.average[reference.landmarks[8]]
+    assert gains[np.argmin(np.linalg.norm(centres - nose_tip, axis=1))] > 10.0
+    assert gains[np.argmin(np.linalg.norm(centres - chin, axis=1))] < 2.0
+    areas = model.rest.areas
+    assert areas[gains < 1.1].sum() > 0.5 * areas.sum()  # the head outside the features
+
+
+def test_imprint_kernel_is_the_scaled_human_change_composed_onto_the_artistic_face(imprint, model):
+    t = 0.7
+    amounts = np.minimum(1.0, (1 - t) * imprint._imprint.gains)[:, None]
+    human = model.identity_features(imprint.human.vertices)
+    identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    scaled = GeometryFeatures(amounts * human.log_rotation, identity + amounts * (human.stretch - identity))
+    expected = scaled.gradients() @ imprint.artistic_features.gradients()
+    out = np.empty_like(expected)
+    assert np.allclose(imprint._imprint.gradients(t, imprint.artistic_features.gradients(), out), expected, atol=1e-12)
+
+
+def test_imprint_moves_monotonically_toward_the_human_inner_face_first(imprint, model, reference, demo):
+    _, artistic = demo
+    full = imprint.vertices_at(0.0)
+    inner = np.unique(reference.faces[imprint._imprint.gains > 5.0])
+    towards, away, inner_share = [], [], []
+    for t in np.linspace(1.0, 0.0, 21):
+        vertices = imprint.vertices_at(t)
+        towards.append(np.linalg.norm(vertices - full, axis=1).mean())
+        away.append(np.linalg.norm(vertices - artistic.vertices, axis=1).mean())
+        moved = np.linalg.norm(vertices - artistic.vertices, axis=1)
+        inner_share.append(moved[inner].mean() / max(np.linalg.norm(full - artistic.vertices, axis=1)[inner].mean(), 1e-12))
+    assert np.all(np.diff(towards) < 0) and np.all(np.diff(away) > 0)
+    # At t = 0.9 the inner face has moved most of its way (0.69), the face as a whole far less (0.39).
+    assert inner_share[2] > 0.6 and inner_share[2] > 1.5 * (away[2] / away[-1])
+
+
+def test_imprint_keeps_the_artistic_residue_as_identity_engineering_does(model, demo):
+    """IE keeps the residue exactly in its features, and the solve then changes it; the imprint
+    composes onto it. After the solve both keep it alike (with the default model, S: 0.28 and 0.26
+    of its norm changed, log R: 0.50 and 0.61), where linear interpolation replaces it (1.06, 1.11)."""
+    changed = {}
+    for mode in ("imprint", "ie", "linear"):
+        blend = IdentityBlend(model, *demo, mode=mode)
+        result = model.features(blend.vertices_at(0.0))
+        changed[mode] = {}
+        for name, space in model.spaces.items():
+            residue = space.residual(blend.artistic_features.space(name))
+            changed[mode][name] = np.linalg.norm(space.residual(result.space(name)) - residue) / np.linalg.norm(residue)
+    for name in model.spaces:
+        assert changed["imprint"][name] < 1.2 * changed["ie"][name]
+        assert changed["imprint"][name] < 0.8 * changed["linear"][name]
+
+
+def test_imprint_texture_is_the_human_tone_change_scaled(model, demo):
+    blend = IdentityBlend(model, *demo)
+    full = blend.texture_change_at(0.0).copy()
+    assert np.allclose(blend.texture_change_at(0.25), 0.75 * full)
+    assert not blend.texture_change_at(1.0).any()
 
 
 @pytest.mark.parametrize("t", [-0.01, 1.01, float("nan"), "half"])

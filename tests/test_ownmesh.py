@@ -80,7 +80,9 @@ def test_texture_change_reaches_the_artists_own_layout(model, demo, textured_own
     from facecore.texture import to_hsv
 
     face, registration = textured_own
-    blend = IdentityBlend(model, demo[0], registration)
+    # IE's change darkens the demo cartoon's skin as a whole, which makes the sign test below sharp;
+    # the mapping into the artist's layout is the same for every mode.
+    blend = IdentityBlend(model, demo[0], registration, mode="ie")
     assert blend.own_mesh.texture is not None
     same = blend.at(1.0).texture
     assert np.abs(same.astype(int) - face.texture.astype(int)).max() <= 1
