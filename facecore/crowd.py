@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from .blend import DEFAULT_MODE, Imprint, check_threshold, normalised_scores
+from .blend import DEFAULT_MODE, Imprint, check_threshold, imprint_texture_change, normalised_scores
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError
 from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
@@ -185,7 +185,7 @@ class CrowdStyle:
         """The identity change of S and V at t as working-resolution images (2, R, R) float32."""
         space = self.model.texture
         if self.mode == "imprint":
-            change = (1.0 - t) * space.integrate(tone - space.average).reshape(-1)
+            change = (1.0 - t) * imprint_texture_change(space, tone).reshape(-1)
         else:
             rows, amounts = self._taken(t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
             change = np.zeros(space.images.shape[1] * space.images.shape[2])
