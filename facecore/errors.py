@@ -56,3 +56,11 @@ class CancelledError(EmbodyError):
 
 class SessionError(InputError):
     """A saved session file is missing, corrupt or names inputs that cannot be found."""
+
+
+class DependencyError(EmbodyError):
+    """An optional dependency that a feature needs is not installed (the message names the extra)."""
+
+
+class ObserverError(InputError):
+    """The network observer cannot see a face: its landmarks, or the points it finds, lie outside the render."""
