@@ -74,6 +74,13 @@ METHOD_LABELS = {"ie": "identity engineering", "linear": "linear interpolation",
 TIE_TOLERANCE = 1e-12
 LABELLED_THRESHOLDS = (0.0, 0.1, 0.3, 0.6)
 LABEL_OFFSETS = {"ie": (5, -11), "linear": (4, -11), "transfer": (-16, 5)}
+DEFAULT_LABEL_OFFSET = (4, -11)
+METHOD_COLOURS = {"ie": "#1f77b4", "linear": "#ff7f0e", "transfer": "#2ca02c"}
+SPARE_COLOURS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+"""Colours of methods without one in ``METHOD_COLOURS`` (by their index in ``MODES``)."""
+NETWORK_FACE_UNITS = 1.5
+"""Progress units (geometry blends of one human and style over the sweep) per face the network
+observer describes: a sweep of 15 thresholds blends in about 0.07 s, a face is described in about 0.1 s."""
 
 Progress = Callable[[float, str], None]
 
@@ -391,6 +398,28 @@ class Evaluation:
         Wall-clock time of the measurement.
     texture_resolution : int or None
         Working resolution at which ΔE was computed.
+    network_observer : dict or None
+        The network observer's definition (``describe()``); None (and every ``network_`` field
+        None) when the evaluation ran without one.
+    network_humans : (H, D) float64
+        Descriptors of the humans' grey renders.
+    network_artistic : (S, D) float64
+        Descriptors of the artistic faces' grey renders.
+    network_results : (M, S, H, T, D) float64
+        Descriptors of every result's grey render.
+    network_distance : (M, S, H, T) float64
+        The network's style distance: d(result, artistic face), Euclidean between descriptors.
+    network_recognition : (M, Q, S, T) float64
+        The network's recognition rate in each questionnaire (the same trials as ``recognition``).
+    network_style_recognition : (M, S, T) float64 or None
+        Fraction of each style's results (over the humans) that the network tells were made from
+        that style, of all S (``observer.style_recognition_rates``); None with one style (trivial).
+    network_textured_distance : (M, S, H, T) float64 or None
+        d(result, artistic face) between textured renders; NaN where not measured (a human or
+        artistic face without colour); None when the textured renders were not made.
+    network_textured_recognition : (M, Q, S, T) float64 or None
+        The network's recognition of textured renders among the textured humans only (their own
+        seeded trials); NaN for styles without colour; None with fewer than 3 textured humans.
     """
 
     methods: tuple
@@ -406,6 +435,40 @@ class Evaluation:
     seed: int
     seconds: float
     texture_resolution: int | None
+    network_observer: dict | None = None
+    network_humans: np.ndarray | None = None
+    network_artistic: np.ndarray | None = None
+    network_results: np.ndarray | None = None
+    network_distance: np.ndarray | None = None
+    network_recognition: np.ndarray | None = None
+    network_style_recognition: np.ndarray | None = None
+    network_textured_distance: np.ndarray | None = None
+    network_textured_recognition: np.ndarray | None = None
+
+    @property
+    def has_network(self) -> bool:
+        """Whether the network observer judged this evaluation too."""
+        return self.network_observer is not None
+
+    def network_style_distance(self) -> np.ndarray:
+        """Mean network distance (M, T) from the artistic faces over styles and humans."""
+        return self._network("network_distance").mean(axis=(1, 2))
+
+    def network_recognition_rate(self) -> np.ndarray:
+        """The network's recognition rate (M, Q, T) of each questionnaire over all styles."""
+        return self._network("network_recognition").mean(axis=2)
+
+    def network_style_rate(self) -> np.ndarray | None:
+        """The network's style K-AFC rate (M, T) over all styles and humans; None with one style."""
+        self._network("network_distance")
+        rates = self.network_style_recognition
+        return None if rates is None else rates.mean(axis=1)
+
+    def _network(self, name: str) -> np.ndarray:
+        value = getattr(self, name)
+        if value is None:
+            raise ParameterError("this evaluation ran without the network observer")
+        return value
 
     def style_distance(self) -> np.ndarray:
         """Mean geometry distance (M, T) over styles and humans."""
@@ -458,6 +521,7 @@ def evaluate(
     questionnaires: int = DEFAULT_QUESTIONNAIRES,
     seed: int = 0,
     observer: ProportionObserver | None = None,
+    network=None,
     progress: Progress | None = None,
 ) -> Evaluation:
     """Sweep every method over the thresholds for every human and artistic face, and judge it.
@@ -477,6 +541,12 @@ def evaluate(
         Of the questionnaires (the same for every method and threshold).
     observer : ProportionObserver, optional
         Default: ``ProportionObserver.of_population(model.reference)``.
+    network : observer.Describer, optional
+        A second, network observer (``app.recognition.NetworkObserver``): an object whose
+        ``descriptors(vertices (N, n, 3), textures=None)`` returns (N, D) descriptors and whose
+        ``describe()`` returns its definition. Every result, human and artistic face is then
+        described (grey; and textured for the humans and styles with a colour), and the
+        ``network_`` fields are filled in (``observer`` module).
     progress : callable(fraction, message), optional
 
     Returns
@@ -502,29 +572,47 @@ def evaluate(
     textured = [_has_colour(h) for h in humans]
     # A textured blend costs about ten geometry blends (its construction splits two 1024² textures).
     units = len(styles) * len(humans) * len(MODES) * (1 + 10 * np.mean(textured))
+    seen = None
+    if network is not None:
+        seen = _NetworkSweep(network, model.reference, humans, styles, shape, textures=work_map is not None)
+    if seen is not None:
+        # Each face the network is shown (render, chip, ResNet) costs about 1.5 geometry blends.
+        units += NETWORK_FACE_UNITS * len(MODES) * len(styles) * len(thresholds) * (len(humans) + sum(textured))
+        report(0.0, "the network observer: humans and artistic faces")
+        seen.describe_inputs()
     done = 0.0
     for s, style in enumerate(styles):
         style_plain = _plain(style)
         style_lab = None
         if work_map is not None and _has_colour(style):
-            from .texture import reference_layout_texture
-
-            style_lab = texture_lab(reference_layout_texture(style, model.reference), work_map)
+            style_lab = texture_lab(seen.style_textures[s] if seen is not None else _reference_texture(style, model),
+                                    work_map)
         for h, human in enumerate(humans):
             report(done / units, f"{style.name or f'style {s + 1}'}, human {h + 1}/{len(humans)}")
             for m, mode in enumerate(MODES):
                 blend = IdentityBlend(model, _plain(human), style_plain, mode=mode)
+                batch = np.empty((len(thresholds),) + style.vertices.shape) if seen is not None else None
                 for k in order:
                     vertices = blend.vertices_at(thresholds[k])
                     marks[m, s, h, k] = vertices[landmarks]
                     distance[m, s, h, k] = geometry_distance(vertices, style.vertices)
+                    if batch is not None:
+                        batch[k] = vertices
                 done += 1
+                if seen is not None:
+                    seen.describe_results(m, s, h, batch)
+                    done += NETWORK_FACE_UNITS * len(thresholds)
                 if style_lab is not None and textured[h]:
                     blend = IdentityBlend(model, human, style, mode=mode)
                     for k in order:
-                        delta_e[m, s, h, k] = texture_delta_e(texture_lab(blend.texture_at(thresholds[k]), work_map),
-                                                              style_lab)
+                        texture = blend.texture_at(thresholds[k])
+                        delta_e[m, s, h, k] = texture_delta_e(texture_lab(texture, work_map), style_lab)
+                        if seen is not None and seen.textured_style(s):
+                            # The textured blend's geometry is the plain one's (tested).
+                            seen.describe_textured_result(m, s, h, k, batch[k], texture)
                     done += 10
+                    if seen is not None and seen.textured_style(s):
+                        done += NETWORK_FACE_UNITS * len(thresholds)
     report(1.0, "questionnaires")
     human_features = proportions(np.stack([h.vertices[landmarks] for h in humans]))
     features = proportions(marks)
@@ -550,17 +638,111 @@ def evaluate(
         seed=seed,
         seconds=time.perf_counter() - started,
         texture_resolution=None if work_map is None else work_map.size,
+        **(seen.judge(questionnaires, seed) if seen is not None else {}),
     )
+
+
+def _reference_texture(face, model):
+    from .texture import reference_layout_texture
+
+    return reference_layout_texture(face, model.reference)
+
+
+class _NetworkSweep:
+    """The network observer's part of a sweep: the descriptors it collects, and its answers."""
+
+    def __init__(self, network, reference, humans, styles, shape, textures: bool):
+        from .texture import reference_layout_texture
+
+        self.network = network
+        # Textured results are made with a model that has a texture space, for a human and a style with a colour.
+        self.textures = textures and any(map(_has_colour, humans)) and any(map(_has_colour, styles))
+        self.humans, self.styles = humans, styles
+        self.shape = shape
+        self.style_textures = [reference_layout_texture(style, reference) if _has_colour(style) else None
+                               for style in styles]
+        self.human_textures = [reference_layout_texture(human, reference) if _has_colour(human) else None
+                               for human in humans]
+        self.results = None
+        self.textured_results = None
+
+    def describe_inputs(self) -> None:
+        self.human_descriptors = self.network.descriptors(np.stack([h.vertices for h in self.humans]))
+        self.artistic_descriptors = self.network.descriptors(np.stack([s.vertices for s in self.styles]))
+        size = self.human_descriptors.shape[1]
+        self.results = np.empty(self.shape + (size,))
+        self.textured_humans = np.full((len(self.humans), size), np.nan)
+        self.textured_artistic = np.full((len(self.styles), size), np.nan)
+        for index, texture in enumerate(self.human_textures if self.textures else ()):
+            if texture is not None:
+                self.textured_humans[index] = self.network.descriptors(self.humans[index].vertices[None], [texture])[0]
+        for index, texture in enumerate(self.style_textures if self.textures else ()):
+            if texture is not None:
+                self.textured_artistic[index] = self.network.descriptors(self.styles[index].vertices[None], [texture])[0]
+        if self.textures:
+            self.textured_results = np.full(self.results.shape, np.nan)
+
+    def textured_style(self, s: int) -> bool:
+        return self.textured_results is not None and self.style_textures[s] is not None
+
+    def describe_results(self, m: int, s: int, h: int, vertices: np.ndarray) -> None:
+        self.results[m, s, h] = self.network.descriptors(vertices)
+
+    def describe_textured_result(self, m: int, s: int, h: int, k: int, vertices: np.ndarray, texture) -> None:
+        self.textured_results[m, s, h, k] = self.network.descriptors(vertices[None], [texture])[0]
+
+    def judge(self, questionnaires: int, seed: int) -> dict:
+        """The ``network_`` fields of the Evaluation."""
+        from .observer import descriptor_distance, network_recognition_rates, style_recognition_rates
+
+        methods, styles, _, steps = self.shape
+        recognition = np.empty((methods, questionnaires, styles, steps))
+        for m in range(methods):
+            for k in range(steps):
+                recognition[m, :, :, k] = network_recognition_rates(self.human_descriptors, self.results[m, :, :, k],
+                                                                    questionnaires, seed)
+        fields = {
+            "network_observer": self.network.describe() if hasattr(self.network, "describe") else {},
+            "network_humans": self.human_descriptors,
+            "network_artistic": self.artistic_descriptors,
+            "network_results": self.results,
+            "network_distance": descriptor_distance(self.results, self.artistic_descriptors[None, :, None, None]),
+            "network_recognition": recognition,
+            "network_style_recognition": (style_recognition_rates(self.results, self.artistic_descriptors, seed)
+                                          if styles > 1 else None),
+        }
+        if self.textured_results is not None:
+            fields["network_textured_distance"] = descriptor_distance(
+                self.textured_results, self.textured_artistic[None, :, None, None])
+            humans = np.flatnonzero(np.isfinite(self.textured_humans).all(axis=1))
+            coloured = np.flatnonzero(np.isfinite(self.textured_artistic).all(axis=1))
+            if len(humans) >= CANDIDATES and len(coloured):
+                rates = np.full((methods, questionnaires, styles, steps), np.nan)
+                for m in range(methods):
+                    for k in range(steps):
+                        results = self.textured_results[m][np.ix_(coloured, humans)][:, :, k]
+                        rates[m][:, coloured, k] = network_recognition_rates(self.textured_humans[humans], results,
+                                                                             questionnaires, seed)
+                fields["network_textured_recognition"] = rates
+        return fields
+
+
+STYLE_MEASURES = ("geometry", "network")
+"""What ``equal_retention`` can hold equal: the geometric distance from the artistic face, or the
+network's descriptor distance from it."""
 
 
 @dataclass(frozen=True, eq=False)
 class EqualRetention:
-    """Each method's recognition interpolated at common levels of geometric style retention.
+    """Each method's recognition interpolated at common levels of one style-retention measure.
 
     Attributes
     ----------
+    measure : str
+        ``"geometry"`` (mean geometry distance from the artistic face) or ``"network"`` (mean
+        network descriptor distance from it).
     levels : (L,) float64
-        Mean geometry distances from the artistic face, within the range every method reaches.
+        Mean distances in that measure, within the range every method reaches.
     thresholds : (M, L) float64
         The t at which each method reaches each level (interpolated).
     texture_delta_e : (M, L) float64
@@ -570,6 +752,12 @@ class EqualRetention:
     monotone : (M,) bool
         Whether the method's mean distance falls strictly as t rises (else the curve is taken
         in order of distance).
+    geometry_distance : (M, L) float64
+        The mean geometry distance there (the levels themselves for the geometric measure).
+    network_distance : (M, L) float64 or None
+        The mean network distance there; None without the network observer.
+    network_recognition : (M, Q, L) float64 or None
+        The network's recognition rate there, per questionnaire; None without it.
     """
 
     levels: np.ndarray
@@ -578,41 +766,58 @@ class EqualRetention:
     recognition: np.ndarray
     recognition_noiseless: np.ndarray
     monotone: np.ndarray
+    measure: str = "geometry"
+    geometry_distance: np.ndarray | None = None
+    network_distance: np.ndarray | None = None
+    network_recognition: np.ndarray | None = None
 
 
-def equal_retention(evaluation: Evaluation, levels: Sequence[float] | None = None) -> EqualRetention:
-    """Interpolate every method's curve at common geometric style-retention levels.
+def equal_retention(evaluation: Evaluation, levels: Sequence[float] | None = None,
+                    measure: str = "geometry") -> EqualRetention:
+    """Interpolate every method's curve at common style-retention levels.
 
     Parameters
     ----------
     evaluation : Evaluation
     levels : sequence of float, optional
-        Mean geometry distances; default ``EQUAL_RETENTION_LEVELS`` evenly spaced up to the
-        largest distance that every method reaches (0, where every method gives the artistic
-        face, is left out).
+        Mean distances in the measure; default ``EQUAL_RETENTION_LEVELS`` evenly spaced up to
+        the largest distance that every method reaches (0, where every method gives the
+        artistic face, is left out).
+    measure : str
+        ``"geometry"`` (default) or ``"network"`` (needs an evaluation with the network observer).
     """
-    distance = evaluation.style_distance()
+    if measure not in STYLE_MEASURES:
+        raise ParameterError(f"the style measure must be one of {', '.join(STYLE_MEASURES)}, got {measure!r}")
+    network = evaluation.has_network
+    if measure == "network" and not network:
+        raise ParameterError("equal retention at network distance needs an evaluation with the network observer")
+    geometry = evaluation.style_distance()
+    distance = geometry if measure == "geometry" else evaluation.network_style_distance()
     if levels is None:
         levels = distance.max(axis=1).min() * np.arange(1, EQUAL_RETENTION_LEVELS + 1) / EQUAL_RETENTION_LEVELS
     levels = np.asarray(levels, np.float64)
-    texture = evaluation.texture_difference()
-    rates = evaluation.recognition_rate(), evaluation.recognition_rate(noiseless=True)
+    curves = {"thresholds": evaluation.thresholds, "texture_delta_e": evaluation.texture_difference(),
+              "geometry_distance": geometry}
+    rates = {"recognition": evaluation.recognition_rate(),
+             "recognition_noiseless": evaluation.recognition_rate(noiseless=True)}
+    if network:
+        curves["network_distance"] = evaluation.network_style_distance()
+        rates["network_recognition"] = evaluation.network_recognition_rate()
     methods = len(evaluation.methods)
-    shape = (methods, len(levels))
-    out_t, out_texture = np.empty(shape), np.empty(shape)
-    out_rates = [np.empty((methods, evaluation.questionnaires, len(levels))) for _ in rates]
+    out = {name: np.empty((methods, len(levels))) for name in curves}
+    out.update({name: np.empty((methods, evaluation.questionnaires, len(levels))) for name in rates})
     monotone = np.empty(methods, bool)
     for m in range(methods):
         order = np.lexsort((-evaluation.thresholds, distance[m]))
         x = distance[m, order]
         monotone[m] = bool(np.all(np.diff(distance[m]) < 0))
-        out_t[m] = np.interp(levels, x, evaluation.thresholds[order])
-        out_texture[m] = np.interp(levels, x, texture[m, order])
-        for source, target in zip(rates, out_rates):
+        for name, curve in curves.items():
+            out[name][m] = np.interp(levels, x, (curve if curve.ndim == 1 else curve[m])[order])
+        for name, source in rates.items():
             # Per questionnaire: the spread at a level is then the spread of real questionnaires.
-            curves = source[m][:, order]
-            target[m] = np.stack([np.interp(levels, x, curve) for curve in curves])
-    return EqualRetention(levels, out_t, out_texture, out_rates[0], out_rates[1], monotone)
+            out[name][m] = np.stack([np.interp(levels, x, questionnaire) for questionnaire in source[m][:, order]])
+    out[f"{measure}_distance"][:] = levels  # exactly, not through interpolation
+    return EqualRetention(levels=levels, monotone=monotone, measure=measure, **out)
 
 
 def _stats(rates: np.ndarray) -> dict:
@@ -623,8 +828,93 @@ def _round(array, digits: int = 6):
     return np.round(np.asarray(array, np.float64), digits).tolist()
 
 
-def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | None = None) -> dict:
-    """Every number of an evaluation as plain data (what the JSON holds)."""
+def _finite(value) -> float | None:
+    """A float, or None for NaN (JSON has no NaN)."""
+    return None if value is None or not np.isfinite(value) else float(value)
+
+
+def _nan_mean(values: np.ndarray) -> float | None:
+    values = np.asarray(values, np.float64)
+    return float(np.nanmean(values)) if np.isfinite(values).any() else None
+
+
+def _nested(array: np.ndarray, digits: int = 6):
+    """A NaN-holding array as nested lists with None for NaN."""
+    rounded = np.round(np.asarray(array, np.float64), digits)
+    return np.where(np.isfinite(rounded), rounded, None).tolist()
+
+
+def method_label(method: str) -> str:
+    """A method's name for people: ``METHOD_LABELS``, or the mode's own name for a mode without one."""
+    return METHOD_LABELS.get(method, method)
+
+
+def method_colour(method: str, index: int) -> str:
+    """A method's colour in the plot: ``METHOD_COLOURS``, or a spare one by its index for another."""
+    return METHOD_COLOURS.get(method, SPARE_COLOURS[index % len(SPARE_COLOURS)])
+
+
+def _network_sweep_row(evaluation: Evaluation, m: int, k: int) -> dict:
+    """The network observer's numbers of one method at one t (for the JSON's sweep)."""
+    distance = evaluation.network_distance[m, :, :, k]
+    recognition = evaluation.network_recognition[m, :, :, k]
+    styles = evaluation.styles
+    row = {
+        "network_distance": float(distance.mean()),
+        "network_distance_by_style": dict(zip(styles, _round(distance.mean(axis=1), 9))),
+        "network_recognition": _stats(recognition.mean(axis=1)),
+        "network_recognition_by_style": {style: _stats(recognition[:, s]) for s, style in enumerate(styles)},
+        "network_style_recognition": None,
+        "network_style_recognition_by_style": None,
+        "network_textured_distance": None,
+        "network_textured_recognition": None,
+    }
+    if evaluation.network_style_recognition is not None:
+        by_style = evaluation.network_style_recognition[m, :, k]
+        row["network_style_recognition"] = float(by_style.mean())
+        row["network_style_recognition_by_style"] = dict(zip(styles, _round(by_style)))
+    if evaluation.network_textured_distance is not None:
+        row["network_textured_distance"] = _nan_mean(evaluation.network_textured_distance[m, :, :, k])
+    if evaluation.network_textured_recognition is not None:
+        rates = evaluation.network_textured_recognition[m, :, :, k]
+        measured = np.isfinite(rates).all(axis=0)
+        row["network_textured_recognition"] = _stats(rates[:, measured].mean(axis=1))
+    return row
+
+
+def _equal_rows(evaluation: Evaluation, equal: EqualRetention) -> dict:
+    """An equal-retention table as plain data: per method, one row per level."""
+    rows = {}
+    for m, method in enumerate(evaluation.methods):
+        rows[method] = []
+        for i, level in enumerate(equal.levels):
+            row = {
+                f"{equal.measure}_distance": float(level),
+                "t": float(equal.thresholds[m, i]),
+                "texture_delta_e": _finite(equal.texture_delta_e[m, i]),
+                "recognition": _stats(equal.recognition[m, :, i]),
+                "recognition_noiseless": _stats(equal.recognition_noiseless[m, :, i]),
+            }
+            if equal.measure != "geometry" and equal.geometry_distance is not None:
+                row["geometry_distance"] = float(equal.geometry_distance[m, i])
+            if equal.network_recognition is not None:
+                if equal.measure != "network":
+                    row["network_distance"] = float(equal.network_distance[m, i])
+                row["network_recognition"] = _stats(equal.network_recognition[m, :, i])
+            rows[method].append(row)
+    return {"measure": equal.measure, "monotone": dict(zip(evaluation.methods, equal.monotone.tolist())),
+            "rows": rows}
+
+
+def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | None = None,
+                equal_network: EqualRetention | None = None) -> dict:
+    """Every number of an evaluation as plain data (what the JSON holds).
+
+    ``equal`` is the equal-retention table at geometric distance; ``equal_network`` the one at
+    network distance (default: computed, for an evaluation with the network observer).
+    """
+    if equal_network is None and evaluation.has_network:
+        equal_network = equal_retention(evaluation, measure="network")
     distance = evaluation.style_distance()
     texture = evaluation.texture_difference()
     rates = evaluation.recognition_rate()
@@ -633,14 +923,14 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
     for m, method in enumerate(evaluation.methods):
         rows = []
         for k, t in enumerate(evaluation.thresholds):
-            rows.append({
+            row = {
                 "t": float(t),
                 "geometry_distance": float(distance[m, k]),
                 "geometry_distance_by_style": dict(zip(evaluation.styles, _round(
                     evaluation.geometry_distance[m, :, :, k].mean(axis=1), 9))),
-                "texture_delta_e": None if np.isnan(texture[m, k]) else float(texture[m, k]),
+                "texture_delta_e": _finite(texture[m, k]),
                 "texture_delta_e_by_style": {
-                    style: (None if not np.isfinite(values).any() else float(np.nanmean(values)))
+                    style: _nan_mean(values)
                     for style, values in zip(evaluation.styles, evaluation.texture_delta_e[m, :, :, k])
                 },
                 "recognition": _stats(rates[m, :, k]),
@@ -648,25 +938,16 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
                     style: _stats(evaluation.recognition[m, :, s, k]) for s, style in enumerate(evaluation.styles)
                 },
                 "recognition_noiseless": _stats(noiseless[m, :, k]),
-            })
-        sweep[method] = rows
-    equal_rows = {
-        method: [
-            {
-                "geometry_distance": float(level),
-                "t": float(equal.thresholds[m, i]),
-                "texture_delta_e": None if np.isnan(equal.texture_delta_e[m, i]) else float(equal.texture_delta_e[m, i]),
-                "recognition": _stats(equal.recognition[m, :, i]),
-                "recognition_noiseless": _stats(equal.recognition_noiseless[m, :, i]),
             }
-            for i, level in enumerate(equal.levels)
-        ]
-        for m, method in enumerate(evaluation.methods)
-    }
-    return {
+            if evaluation.has_network:
+                row.update(_network_sweep_row(evaluation, m, k))
+            rows.append(row)
+        sweep[method] = rows
+    equal_table = _equal_rows(evaluation, equal)
+    data = {
         "command": command,
         "seconds": evaluation.seconds,
-        "methods": {method: METHOD_LABELS[method] for method in evaluation.methods},
+        "methods": {method: method_label(method) for method in evaluation.methods},
         "styles": list(evaluation.styles),
         "humans": list(evaluation.humans),
         "humans_with_texture_measured": evaluation.textured_humans,
@@ -683,107 +964,225 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
         },
         "observer": evaluation.observer.describe(),
         "sweep": sweep,
-        "equal_retention": {"monotone": dict(zip(evaluation.methods, equal.monotone.tolist())), "rows": equal_rows},
+        "equal_retention": {"monotone": equal_table["monotone"], "rows": equal_table["rows"]},
         "per_face": {
             "axes": "method, style, human, t",
             "geometry_distance": _round(evaluation.geometry_distance, 9),
-            "texture_delta_e": [[[[None if np.isnan(v) else round(float(v), 6) for v in row] for row in style]
-                                 for style in method] for method in evaluation.texture_delta_e],
+            "texture_delta_e": _nested(evaluation.texture_delta_e),
         },
         "per_questionnaire": {
             "axes": "method, questionnaire, style, t",
             "recognition": _round(evaluation.recognition),
             "recognition_noiseless": _round(evaluation.recognition_noiseless),
         },
+        "network_observer": None,
     }
+    if not evaluation.has_network:
+        return data
+    styles = len(evaluation.styles)
+    data["style_retention"]["network"] = ("Euclidean distance between the descriptors of the result's and the "
+                                          "artistic face's renders (grey)")
+    data["network_observer"] = {
+        **evaluation.network_observer,
+        "identity_question": "the same three-alternative trials as the proportion observer's (same seed, same "
+                             "distractors); the pick is the candidate whose descriptor is nearest the human's",
+        "style_question": f"which of the {styles} artistic faces a result was made from: the nearest artistic "
+                          f"descriptor (chance 1/{styles})" + ("; trivial with one style, not reported" if styles < 2
+                                                               else ""),
+        "textured": "the humans with a texture and the styles with a colour are also rendered textured; their "
+                    "recognition is among the textured humans only (at least 3), with trials of its own",
+        "descriptors": {"humans": _round(evaluation.network_humans, 8),
+                        "artistic": _round(evaluation.network_artistic, 8)},
+    }
+    data["equal_network_retention"] = _equal_rows(evaluation, equal_network)
+    data["per_face"]["network_distance"] = _round(evaluation.network_distance, 9)
+    data["per_face"]["network_textured_distance"] = (None if evaluation.network_textured_distance is None
+                                                     else _nested(evaluation.network_textured_distance, 9))
+    data["per_questionnaire"]["network_recognition"] = _round(evaluation.network_recognition)
+    data["per_questionnaire"]["network_textured_recognition"] = (
+        None if evaluation.network_textured_recognition is None else _nested(evaluation.network_textured_recognition))
+    data["network_style_recognition"] = {
+        "axes": "method, style, t",
+        "chance": 1.0 / styles,
+        "rates": None if evaluation.network_style_recognition is None else _round(evaluation.network_style_recognition),
+    }
+    return data
 
 
 CSV_COLUMNS = ("table", "method", "style", "t", "geometry_distance", "texture_delta_e",
-               "recognition_mean", "recognition_std", "noiseless_mean", "noiseless_std")
+               "recognition_mean", "recognition_std", "noiseless_mean", "noiseless_std",
+               "network_distance", "network_recognition_mean", "network_recognition_std",
+               "network_style_recognition", "network_textured_distance",
+               "network_textured_recognition_mean", "network_textured_recognition_std")
+"""The CSV's columns: the first ten are the proportion observer's (as they always were); the
+``network_`` ones are empty for an evaluation without the network observer."""
 
 
-def csv_rows(evaluation: Evaluation, equal: EqualRetention) -> list[dict]:
-    """The sweep (overall and per style) and the equal-retention table as CSV rows."""
+def _number(value) -> str:
+    return "" if value is None or not np.isfinite(value) else f"{value:.6g}"
+
+
+def _mean_std(rates) -> tuple[str, str]:
+    if rates is None:
+        return "", ""
+    rates = np.asarray(rates, np.float64)
+    return _number(rates.mean()), _number(rates.std())
+
+
+def csv_rows(evaluation: Evaluation, equal: EqualRetention, equal_network: EqualRetention | None = None) -> list[dict]:
+    """The sweep (overall and per style) and the equal-retention tables as CSV rows.
+
+    Tables: ``sweep``; ``equal_retention`` (at equal geometric distance); and with the network
+    observer ``equal_network_retention`` (at equal network distance, default computed).
+    """
+    if equal_network is None and evaluation.has_network:
+        equal_network = equal_retention(evaluation, measure="network")
     rows = []
     distance, texture = evaluation.style_distance(), evaluation.texture_difference()
     rates, noiseless = evaluation.recognition_rate(), evaluation.recognition_rate(noiseless=True)
+    network = evaluation.has_network
 
-    def number(value):
-        return "" if value is None or not np.isfinite(value) else f"{value:.6g}"
+    def network_cells(m: int, k: int, s: int | None) -> tuple:
+        if not network:
+            return ("",) * 7
+        pick = slice(None) if s is None else s
+        recognition = evaluation.network_recognition[m, :, pick, k]
+        if s is None:
+            recognition = recognition.mean(axis=1)
+        style = evaluation.network_style_recognition
+        textured_distance = textured_rates = None
+        if evaluation.network_textured_distance is not None:
+            textured_distance = _nan_mean(evaluation.network_textured_distance[m, pick, :, k])
+        if evaluation.network_textured_recognition is not None:
+            values = evaluation.network_textured_recognition[m, :, pick, k]
+            values = values[:, np.isfinite(values).all(axis=0)].mean(axis=1) if s is None else values
+            textured_rates = values if np.isfinite(values).all() and values.size else None
+        return (_number(evaluation.network_distance[m, pick, :, k].mean()), *_mean_std(recognition),
+                "" if style is None else _number(style[m, pick, k].mean()), _number(textured_distance),
+                *_mean_std(textured_rates))
 
     for m, method in enumerate(evaluation.methods):
         for k, t in enumerate(evaluation.thresholds):
-            rows.append(dict(zip(CSV_COLUMNS, ("sweep", method, "all", number(t), number(distance[m, k]),
-                                               number(texture[m, k]), number(rates[m, :, k].mean()),
-                                               number(rates[m, :, k].std()), number(noiseless[m, :, k].mean()),
-                                               number(noiseless[m, :, k].std())))))
+            rows.append(dict(zip(CSV_COLUMNS, ("sweep", method, "all", _number(t), _number(distance[m, k]),
+                                               _number(texture[m, k]), *_mean_std(rates[m, :, k]),
+                                               *_mean_std(noiseless[m, :, k]), *network_cells(m, k, None)))))
             for s, style in enumerate(evaluation.styles):
-                measured = evaluation.texture_delta_e[m, s, :, k]
-                style_texture = np.nanmean(measured) if np.isfinite(measured).any() else None
-                by_style = evaluation.recognition[m, :, s, k]
-                by_style_free = evaluation.recognition_noiseless[m, :, s, k]
                 rows.append(dict(zip(CSV_COLUMNS, (
-                    "sweep", method, style, number(t), number(evaluation.geometry_distance[m, s, :, k].mean()),
-                    number(style_texture), number(by_style.mean()), number(by_style.std()),
-                    number(by_style_free.mean()), number(by_style_free.std())))))
-    for m, method in enumerate(evaluation.methods):
-        for i, level in enumerate(equal.levels):
-            rows.append(dict(zip(CSV_COLUMNS, (
-                "equal_retention", method, "all", number(equal.thresholds[m, i]), number(level),
-                number(equal.texture_delta_e[m, i]), number(equal.recognition[m, :, i].mean()),
-                number(equal.recognition[m, :, i].std()), number(equal.recognition_noiseless[m, :, i].mean()),
-                number(equal.recognition_noiseless[m, :, i].std())))))
+                    "sweep", method, style, _number(t), _number(evaluation.geometry_distance[m, s, :, k].mean()),
+                    _number(_nan_mean(evaluation.texture_delta_e[m, s, :, k])),
+                    *_mean_std(evaluation.recognition[m, :, s, k]),
+                    *_mean_std(evaluation.recognition_noiseless[m, :, s, k]), *network_cells(m, k, s)))))
+    for table, levels in (("equal_retention", equal), ("equal_network_retention", equal_network)):
+        if levels is None:
+            continue
+        for m, method in enumerate(evaluation.methods):
+            for i in range(len(levels.levels)):
+                network_rates = None if levels.network_recognition is None else levels.network_recognition[m, :, i]
+                rows.append(dict(zip(CSV_COLUMNS, (
+                    table, method, "all", _number(levels.thresholds[m, i]), _number(levels.geometry_distance[m, i]),
+                    _number(levels.texture_delta_e[m, i]), *_mean_std(levels.recognition[m, :, i]),
+                    *_mean_std(levels.recognition_noiseless[m, :, i]),
+                    "" if levels.network_distance is None else _number(levels.network_distance[m, i]),
+                    *_mean_std(network_rates), "", "", "", ""))))
     return rows
 
 
-def plot(evaluation: Evaluation, equal: EqualRetention) -> bytes:
-    """The report's figure as PNG bytes: recognition against geometric and texture style retention."""
+def _curves(ax, evaluation: Evaluation, x_values: np.ndarray, rates: np.ndarray, paper: bool = True) -> None:
+    """One panel: each method's mean ± std rate (M, Q, T) (in %) against x (M, T), in order of t."""
+    for m, method in enumerate(evaluation.methods):
+        # In order of t: a curve that doubles back in x (texture ΔE need not grow as t falls) shows it.
+        x = x_values[m]
+        if not np.isfinite(x).all():
+            continue
+        colour = method_colour(method, m)
+        mean, std = rates[m].mean(axis=0), rates[m].std(axis=0)
+        ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.15, linewidth=0)
+        ax.plot(x, mean, "o-", color=colour, markersize=3.5, label=method_label(method))
+        for k, t in enumerate(evaluation.thresholds):
+            if t in LABELLED_THRESHOLDS:
+                ax.annotate(f"t={t:g}", (x[k], mean[k]), textcoords="offset points",
+                            xytext=LABEL_OFFSETS.get(method, DEFAULT_LABEL_OFFSET), fontsize=7, color=colour)
+    ax.axhline(100 / CANDIDATES, color="0.4", linestyle=":", linewidth=1, label="chance (1 in 3)")
+    if paper:
+        for method, rate in PAPER_RATES.items():
+            ax.axhline(100 * rate, color=method_colour(method, 0), linestyle="--", linewidth=0.8, alpha=0.7,
+                       label=f"paper, {method_label(method)} (users' t)")
+    ax.set_xlim(left=0)
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+
+
+def plot(evaluation: Evaluation, equal: EqualRetention, equal_network: EqualRetention | None = None) -> bytes:
+    """The report's figure as PNG bytes: recognition against geometric and texture style retention;
+    with the network observer a second row of its recognition, and both observers against the
+    network's style distance too."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    colours = {"ie": "#1f77b4", "linear": "#ff7f0e", "transfer": "#2ca02c"}
-    figure = Figure(figsize=(12, 5), dpi=110)
+    network = evaluation.has_network
+    if network and equal_network is None:
+        equal_network = equal_retention(evaluation, measure="network")
+    figure = Figure(figsize=(17, 10) if network else (12, 5), dpi=110)
     FigureCanvasAgg(figure)
-    axes = figure.subplots(1, 2, sharey=True)
+    grid = figure.subplots(2, 3, squeeze=False) if network else figure.subplots(1, 2, sharey=True, squeeze=False)
     rates = 100 * evaluation.recognition_rate()
-    distance = 100 * evaluation.style_distance()
-    texture = evaluation.texture_difference()
-    panels = ((axes[0], distance, "geometry: mean vertex distance from the artistic face (% of its diagonal)"),
-              (axes[1], texture, f"texture: mean CIEDE2000 ΔE from the artistic face ({evaluation.texture_resolution}²)"))
-    for ax, x_values, label in panels:
-        for m, method in enumerate(evaluation.methods):
-            # In order of t: a curve that doubles back in x (texture ΔE need not grow as t falls) shows it.
-            x = x_values[m]
-            if not np.isfinite(x).all():
-                continue
-            mean, std = rates[m].mean(axis=0), rates[m].std(axis=0)
-            ax.fill_between(x, mean - std, mean + std, color=colours[method], alpha=0.15, linewidth=0)
-            ax.plot(x, mean, "o-", color=colours[method], markersize=3.5, label=METHOD_LABELS[method])
-            for k, t in enumerate(evaluation.thresholds):
-                if t in LABELLED_THRESHOLDS:
-                    ax.annotate(f"t={t:g}", (x[k], mean[k]), textcoords="offset points",
-                                xytext=LABEL_OFFSETS[method], fontsize=7, color=colours[method])
-        ax.axhline(100 / CANDIDATES, color="0.4", linestyle=":", linewidth=1, label="chance (1 in 3)")
-        for method, rate in PAPER_RATES.items():
-            ax.axhline(100 * rate, color=colours[method], linestyle="--", linewidth=0.8, alpha=0.7,
-                       label=f"paper, {METHOD_LABELS[method]} (users' t)")
+    geometry = 100 * evaluation.style_distance()
+    geometry_label = "geometry: mean vertex distance from the artistic face (% of its diagonal)"
+    texture_label = f"texture: mean CIEDE2000 ΔE from the artistic face ({evaluation.texture_resolution}²)"
+    if not network:
+        panels = [(grid[0, 0], geometry, rates, geometry_label, equal), (grid[0, 1], evaluation.texture_difference(),
+                                                                         rates, texture_label, None)]
+    else:
+        distance = evaluation.network_style_distance()
+        network_rates = 100 * evaluation.network_recognition_rate()
+        network_label = "network: mean descriptor distance from the artistic face"
+        panels = [(grid[0, 0], geometry, rates, geometry_label, equal),
+                  (grid[0, 1], distance, rates, network_label, equal_network),
+                  (grid[0, 2], evaluation.texture_difference(), rates, texture_label, None),
+                  (grid[1, 0], geometry, network_rates, geometry_label, equal),
+                  (grid[1, 1], distance, network_rates, network_label, equal_network)]
+    for ax, x_values, y_values, label, levels in panels:
+        _curves(ax, evaluation, x_values, y_values)
         ax.set_xlabel(label)
-        ax.set_xlim(left=0)
-        ax.grid(alpha=0.3)
-    for level in 100 * equal.levels:
-        axes[0].axvline(level, color="0.75", linewidth=0.6, zorder=0)
-    axes[0].set_ylabel("recognition rate (%), mean ± std over questionnaires")
-    axes[0].set_ylim(0, 100)
-    axes[0].legend(loc="lower right", fontsize=8)
+        if levels is not None:
+            scale = 100 if levels.measure == "geometry" else 1
+            for level in scale * levels.levels:
+                ax.axvline(level, color="0.75", linewidth=0.6, zorder=0)
+    grid[0, 0].set_ylabel("proportion observer: recognition (%), mean ± std" if network
+                          else "recognition rate (%), mean ± std over questionnaires")
+    grid[0, 0].legend(loc="lower right", fontsize=8)
+    if network:
+        grid[1, 0].set_ylabel("network observer: recognition (%), mean ± std")
+        _style_panel(grid[1, 2], evaluation)
     figure.suptitle(
         f"Identity against style: {len(evaluation.humans)} held-out humans × {len(evaluation.styles)} styles, "
-        f"{evaluation.questionnaires} three-alternative questionnaires (left: grey lines = equal-retention levels)",
+        f"{evaluation.questionnaires} three-alternative questionnaires "
+        f"(grey lines = equal-retention levels{'; top: the proportion observer, bottom: the network' if network else ''})",
         fontsize=10,
     )
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
     return buffer.getvalue()
+
+
+def _style_panel(ax, evaluation: Evaluation) -> None:
+    """The network's style question (which artistic face was this made from?) against t."""
+    styles = len(evaluation.styles)
+    ax.set_xlabel("t")
+    ax.set_ylabel(f"network: the result's style told among {styles} (%)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 105)
+    ax.grid(alpha=0.3)
+    rates = evaluation.network_style_rate()
+    if rates is None:
+        ax.text(0.5, 0.5, "one style: the style question is trivial", ha="center", va="center", transform=ax.transAxes)
+        return
+    for m, method in enumerate(evaluation.methods):
+        ax.plot(evaluation.thresholds, 100 * rates[m], "o-", color=method_colour(method, m), markersize=3.5,
+                label=method_label(method))
+    ax.axhline(100 / styles, color="0.4", linestyle=":", linewidth=1, label=f"chance (1 in {styles})")
+    ax.legend(loc="lower right", fontsize=8)
 
 
 def check_report_folder(folder: str | Path) -> Path:
@@ -809,8 +1208,11 @@ def check_report_folder(folder: str | Path) -> Path:
 
 
 def write_report(evaluation: Evaluation, folder: str | Path, equal: EqualRetention | None = None,
-                 command: str | None = None) -> list[Path]:
+                 command: str | None = None, equal_network: EqualRetention | None = None) -> list[Path]:
     """Write ``evaluation.json``, ``evaluation.csv`` and ``evaluation.png`` into ``folder``, atomically.
+
+    ``equal`` and ``equal_network`` are the equal-retention tables at geometric and at network
+    distance (computed when not given; the second only with the network observer).
 
     Returns
     -------
@@ -818,13 +1220,16 @@ def write_report(evaluation: Evaluation, folder: str | Path, equal: EqualRetenti
     """
     folder = check_report_folder(folder)
     equal = equal if equal is not None else equal_retention(evaluation)
+    if equal_network is None and evaluation.has_network:
+        equal_network = equal_retention(evaluation, measure="network")
     paths = [folder / name for name in REPORT_NAMES]
-    text = json.dumps(report_data(evaluation, equal, command), indent=1)
+    text = json.dumps(report_data(evaluation, equal, command, equal_network), indent=1)
     table = io.StringIO()
     writer = csv.DictWriter(table, fieldnames=CSV_COLUMNS, lineterminator="\n")
     writer.writeheader()
-    writer.writerows(csv_rows(evaluation, equal))
-    for path, content in zip(paths, (text.encode(), table.getvalue().encode(), plot(evaluation, equal))):
+    writer.writerows(csv_rows(evaluation, equal, equal_network))
+    figure = plot(evaluation, equal, equal_network)
+    for path, content in zip(paths, (text.encode(), table.getvalue().encode(), figure)):
         with atomic_file(path) as stream:
             stream.write(content)
     return paths

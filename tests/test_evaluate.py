@@ -144,14 +144,19 @@ def test_report_reads_back(sweep, tmp_path):
     data = json.loads(paths[0].read_text())
     assert set(data["sweep"]) == set(facecore.MODES) and data["command"] == "embody evaluate (test)"
     ie = data["sweep"]["ie"]
+    m = sweep.methods.index("ie")
     assert [row["t"] for row in ie] == sweep.thresholds.tolist()
-    assert ie[0]["recognition"]["mean"] == pytest.approx(sweep.recognition_rate()[0, :, 0].mean())
-    assert ie[0]["texture_delta_e"] == pytest.approx(np.nanmean(sweep.texture_delta_e[0, :, :, 0]))
+    assert ie[0]["recognition"]["mean"] == pytest.approx(sweep.recognition_rate()[m, :, 0].mean())
+    assert ie[0]["texture_delta_e"] == pytest.approx(np.nanmean(sweep.texture_delta_e[m, :, :, 0]))
     assert data["humans_with_texture_measured"] == 1
     assert np.array(data["per_questionnaire"]["recognition"]).shape == sweep.recognition.shape
     rows = list(csv.DictReader(paths[1].open()))
-    assert len([r for r in rows if r["table"] == "sweep"]) == 3 * len(sweep.thresholds) * 2  # methods × t × (all, style)
-    assert len([r for r in rows if r["table"] == "equal_retention"]) == 3 * evaluate.EQUAL_RETENTION_LEVELS
+    methods = len(sweep.methods)
+    assert len([r for r in rows if r["table"] == "sweep"]) == methods * len(sweep.thresholds) * 2  # × t × (all, style)
+    assert len([r for r in rows if r["table"] == "equal_retention"]) == methods * evaluate.EQUAL_RETENTION_LEVELS
+    assert {r["table"] for r in rows} == {"sweep", "equal_retention"}  # no network table without the network
+    assert list(rows[0]) == list(evaluate.CSV_COLUMNS) and all(r["network_distance"] == "" for r in rows)
+    assert data["network_observer"] is None and not sweep.has_network and sweep.network_recognition is None
     first = next(r for r in rows if r["table"] == "sweep" and r["method"] == "ie" and r["style"] == "all")
     assert float(first["recognition_mean"]) == pytest.approx(ie[0]["recognition"]["mean"], abs=1e-6)
     assert float(first["texture_delta_e"]) == pytest.approx(ie[0]["texture_delta_e"], rel=1e-5)
