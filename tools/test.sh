@@ -21,5 +21,6 @@ if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
   fi
 fi
 
-python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
+# The evaluate extra (dlib and its models, a 100 MB download once) so the network observer is tested too.
+python3 -m pip install --quiet --disable-pip-version-check -e ".[test,evaluate]"
 exec python3 -m pytest "$@"
