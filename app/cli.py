@@ -140,9 +140,8 @@ def _command_blend(args) -> int:
         units = f"on the artist's own mesh, in its own units ({blend.own_mesh.frame.describe()})"
     else:
         units = f"in {args.units}"
-    counts = blend.selection(args.threshold).transferred
-    detail = ", ".join(f"{name} {count}" for name, count in counts.items()) if args.mode == "ie" else args.mode
-    print(f"wrote {', '.join(str(p) for p in written)} {units} (t={args.threshold:g}; transferred: {detail})")
+    print(f"wrote {', '.join(str(p) for p in written)} {units} (t={args.threshold:g}, {args.mode}; "
+          f"{blend.describe(args.threshold)})")
     return 0
 
 

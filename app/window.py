@@ -372,10 +372,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
     def _show_status(self, t: float) -> None:
         self.value_label.setText(f"t = {t:.3f}")
-        selection = self.blend.selection(t)
-        message = "transferred: " + ", ".join(
-            f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items()
-        )
+        message = self.blend.describe(t)
         if self.last_update:
             update = self.last_update
             message += (f"   |   core {update['core'] * 1e3:.1f} ms, "

@@ -328,6 +328,19 @@ class IdentityBlend:
         taken = self._order_space[: self.taken_count(t)]
         return Selection({name: int((taken == i).sum()) for i, name in enumerate(self.spaces)}, total)
 
+    def describe(self, t: float) -> str:
+        """How much of the human the result takes at t, in words (for a status line)."""
+        t = check_threshold(t)
+        if self.mode == "ie":
+            selection = self.selection(t)
+            return "transferred: " + ", ".join(
+                f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items())
+        if self.mode == "imprint":
+            gains = self._imprint.gains
+            inner, outline = min(1.0, (1.0 - t) * gains.max()), (1.0 - t) * gains.min()
+            return f"human's change taken: inner face {100 * inner:.0f} %, outline {100 * outline:.0f} %"
+        return f"{MODE_LABELS[self.mode]}: {100 * (1.0 - t):.0f} % of the way to the human"
+
     def _advance(self, t: float) -> None:
         """Bring the kept vectors to threshold t (identity-engineering mode)."""
         started = time.perf_counter()

@@ -202,3 +202,10 @@ def test_timings_cover_every_stage(blend):
     blend.at(0.3)
     assert set(blend.timings) == {"selection", "pca", "rotations", "rhs", "solve", "texture"}
     assert all(seconds >= 0 for seconds in blend.timings.values())
+
+
+def test_every_mode_describes_what_it_takes(model, demo, blend, imprint):
+    assert blend.describe(0.0) == "transferred: logR 99/99, S 99/99, tex 99/99"
+    assert imprint.describe(1.0) == "human's change taken: inner face 0 %, outline 0 %"
+    assert imprint.describe(0.95) == "human's change taken: inner face 55 %, outline 5 %"
+    assert IdentityBlend(model, *demo, mode="linear").describe(0.25) == "linear interpolation: 75 % of the way to the human"

@@ -64,7 +64,7 @@ def test_moving_the_slider_changes_only_the_result(window, qtbot, demo):
     assert np.array_equal(np.array(window.human_view.mesh.points), human_before)
     assert np.allclose(window.artistic_view.mesh.points, artistic.vertices)
     assert not np.array_equal(window.result_view.texture_buffer, texture_before)
-    assert "transferred: logR 99/99, S 99/99, tex 99/99" in window.statusBar().currentMessage()
+    assert "inner face 100 %, outline 100 %" in window.statusBar().currentMessage()
 
 
 def test_window_renders_the_faces(window, qtbot):
@@ -147,11 +147,20 @@ def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, 
     assert np.allclose(again.vertices, 0.01 * window.blend.at(window.threshold).vertices, atol=1e-8), "in metres"
 
 
+def choose_mode(window, mode: str) -> None:
+    window.mode_box.setCurrentIndex(window.mode_box.findData(mode))
+
+
+def test_the_imprint_is_the_first_mode_and_the_default(window):
+    assert window.mode_box.itemData(0) == "imprint" == window.mode == window.blend.mode
+    assert [window.mode_box.itemData(i) for i in range(window.mode_box.count())] == ["imprint", "ie", "linear", "transfer"]
+
+
 def test_mode_switch_changes_the_result(window, qtbot):
     window.slider.setValue(300)
     qtbot.waitUntil(lambda: window._pending is None)
     engineered = np.array(window.result_view.mesh.points)
-    window.mode_box.setCurrentIndex(1)
+    choose_mode(window, "linear")
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.blend.mode == "linear"
     assert np.abs(np.array(window.result_view.mesh.points) - engineered).max() > 0.01
@@ -165,7 +174,7 @@ def test_save_session_then_reopen_gives_the_same_result(window, qtbot, tmp_path,
     facecore.save_obj(other, tmp_path / "five.obj")
     assert window.open_face("human", str(tmp_path / "five.obj"))
     wait_loaded(window, qtbot)
-    window.mode_box.setCurrentIndex(2)
+    choose_mode(window, "transfer")
     window.slider.setValue(321)
     qtbot.waitUntil(lambda: window._pending is None)
     expected = np.array(window.result_view.mesh.points)
@@ -202,12 +211,12 @@ def test_a_corrupt_session_shows_an_error_and_changes_nothing(window, tmp_path, 
 def test_undo_and_redo_slider_and_mode_changes(window, qtbot):
     start = np.array(window.result_view.mesh.points)
     window.slider.setValue(100)
-    window.mode_box.setCurrentIndex(1)
+    choose_mode(window, "linear")
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.undo_stack.count() == 2
     window.undo_stack.undo()
     qtbot.waitUntil(lambda: window._pending is None)
-    assert window.mode == "ie" and window.threshold == pytest.approx(0.1)
+    assert window.mode == "imprint" and window.threshold == pytest.approx(0.1)
     window.undo_stack.undo()
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.threshold == pytest.approx(0.5)
