@@ -188,7 +188,7 @@ def test_without_the_extra_the_network_observer_names_it(monkeypatch, tmp_path, 
 
 @pytest.fixture(scope="module")
 def network_sweep(model, network, styles):
-    humans = evaluate.held_out_humans(model, 4)
+    humans = evaluate.held_out_humans(model, 3)  # 3 × 2 styles × every method × 3 t: about 0.1 s a face
     return evaluate.evaluate(model, humans, styles[:2], thresholds=(0.0, 0.4, 1.0), questionnaires=QUESTIONNAIRES,
                              seed=0, network=network)
 
@@ -196,7 +196,7 @@ def network_sweep(model, network, styles):
 @needs_network
 def test_evaluate_with_the_network_fills_its_fields(network_sweep):
     run = network_sweep
-    methods, styles, humans, steps = len(run.methods), 2, 4, 3
+    methods, styles, humans, steps = len(run.methods), 2, 3, 3
     assert run.has_network
     assert run.network_results.shape == (methods, styles, humans, steps, 128)
     assert run.network_humans.shape == (humans, 128) and run.network_artistic.shape == (styles, 128)
@@ -248,7 +248,7 @@ def test_report_with_the_network_reads_back(network_sweep, tmp_path):
     assert ie[0]["network_recognition"]["mean"] == pytest.approx(run.network_recognition_rate()[m, :, 0].mean())
     assert ie[-1]["network_style_recognition"] == 1.0
     assert data["network_observer"]["seconds_per_face"]["total"] > 0
-    assert len(data["network_observer"]["descriptors"]["humans"]) == 4
+    assert len(data["network_observer"]["descriptors"]["humans"]) == 3
     assert np.array(data["per_face"]["network_distance"]).shape == run.network_distance.shape
     assert np.array(data["per_questionnaire"]["network_recognition"]).shape == run.network_recognition.shape
     assert data["equal_network_retention"]["measure"] == "network"
