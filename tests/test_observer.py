@@ -54,7 +54,10 @@ def styles(reference, demo):
     """Three artistic faces in the reference topology: the demo cartoon, a goblin and an alien
     sculpted from the neutral face (with the cartoon's texture, so they have a colour too)."""
     cartoon = demo[1]
-    make = lambda vertices, name: facecore.Face(vertices, reference.faces, reference.uv, cartoon.texture, name=name)  # noqa: E731
+
+    def make(vertices, name):
+        return facecore.Face(vertices, reference.faces, reference.uv, cartoon.texture, name=name)
+
     return [cartoon, make(sculpt_goblin(reference, reference.vertices), "goblin"),
             make(sculpt_alien(reference, reference.vertices), "alien")]
 
@@ -77,7 +80,7 @@ def test_a_human_moved_and_scaled_is_nearest_itself(network, human_vertices, hum
     print("moved human to itself:", np.round(np.diag(distances), 3))
     assert np.array_equal(distances.argmin(axis=1), np.arange(len(human_vertices)))
     others = distances[~np.eye(len(distances), dtype=bool)]
-    assert np.diag(distances).max() < 0.15 < 0.3 < others.min()
+    assert np.diag(distances).max() < 0.15 and others.min() > 0.3
 
 
 @needs_network
