@@ -39,7 +39,7 @@ from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import require_reference_topology
 from .registration import Registration, canonical_face
-from .rotations import compose_gradients, compose_scaled_onto
+from .rotations import compose_gradients, imprint_gradients
 from .spaces import add_components
 from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
 
@@ -47,6 +47,8 @@ MODES = ("imprint", "ie", "linear", "transfer")
 DEFAULT_MODE = "imprint"
 IMPRINT_GAIN = 10.0
 """How many times sooner than the head's outline the inner face takes the human's deformation."""
+HUMANISE_GAIN = 5.0
+"""How many times sooner the inner face gives up its part in the human space for the average's."""
 IMPRINT_REACH = 0.2
 """Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
 INNER_FACE_LANDMARKS = slice(17, 68)
@@ -79,14 +81,15 @@ def check_amount(w) -> float:
     return check_unit(w, "human-hue amount")
 
 
-def imprint_gains(reference, average: np.ndarray) -> np.ndarray:
-    """Each triangle's imprint gain g = 1 + IMPRINT_GAIN · exp(−(d / IMPRINT_REACH)²).
+def imprint_gains(reference, average: np.ndarray, gain: float = IMPRINT_GAIN) -> np.ndarray:
+    """Each triangle's imprint gain g = 1 + gain · exp(−(d / IMPRINT_REACH)²).
 
     Parameters
     ----------
     reference : Reference
     average : (n, 3) float64
         The model's average face.
+    gain : float
 
     Returns
     -------
@@ -102,32 +105,73 @@ def imprint_gains(reference, average: np.ndarray) -> np.ndarray:
     nearest = np.full(len(centres), np.inf)
     for mark in inner:
         np.minimum(nearest, np.linalg.norm(centres - mark, axis=1), out=nearest)
-    return 1.0 + IMPRINT_GAIN * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
+    return 1.0 + gain * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
+
+
+class ImprintStyle:
+    """What the imprint needs of one artistic face, prepared once.
+
+    Parameters
+    ----------
+    model : FaceModel
+    features : GeometryFeatures
+        The artistic face's features.
+
+    Attributes
+    ----------
+    rotation, stretch : (T, 3), (T, 6) float64
+        The artistic face's features.
+    span_rotation, span_stretch : (T, 3), (T, 6) float64
+        Their part in the human space, relative to its mean (the projection's reconstruction).
+    identity_gains, humanise_gains : (T,) float64
+        ``imprint_gains`` with ``IMPRINT_GAIN`` and ``HUMANISE_GAIN``.
+    full_base : (T, 3, 3) float64
+        The base gradient with all of the part in the human space given up.
+    """
+
+    def __init__(self, model: FaceModel, features: GeometryFeatures):
+        n = model.reference.n_faces
+        self.rotation = np.ascontiguousarray(features.log_rotation)
+        self.stretch = np.ascontiguousarray(features.stretch)
+        span = {}
+        for name, space in model.spaces.items():
+            coefficients = space.project(features.space(name))
+            span[name] = (coefficients.astype(np.float32) @ space.basis).astype(np.float64)
+        self.span_rotation = span["logR"].reshape(n, 3)
+        self.span_stretch = span["S"].reshape(n, 6)
+        self.identity_gains = imprint_gains(model.reference, model.average, IMPRINT_GAIN)
+        self.humanise_gains = imprint_gains(model.reference, model.average, HUMANISE_GAIN)
+        self.gradients = features.gradients()
+        self.full_base = GeometryFeatures(self.rotation - self.span_rotation, self.stretch - self.span_stretch).gradients()
+        self.base_change = self.full_base - self.gradients
 
 
 class Imprint:
-    """What the imprint needs of one human, prepared once: their deformation from the average face.
+    """One human prepared for the imprint into one style: their deformation from the average face.
 
     Parameters
     ----------
     model : FaceModel
     vertices : (n, 3) float64
         The human, in the reference topology.
+    style : ImprintStyle
     """
 
-    def __init__(self, model: FaceModel, vertices: np.ndarray):
+    def __init__(self, model: FaceModel, vertices: np.ndarray, style: ImprintStyle):
         # The human's features repaired: a turned-over triangle's rotation near π, scaled by a,
         # would spin it through every angle on the way.
         human = model.identity_features(vertices)
+        self.style = style
         self.rotation = np.ascontiguousarray(human.log_rotation)
         self.stretch = np.ascontiguousarray(human.stretch)
-        self.gains = imprint_gains(model.reference, model.average)
-        self._amounts = np.empty_like(self.gains)
+        self.full = human.gradients()
+        self.full_both = self.full @ style.full_base
 
-    def gradients(self, t: float, artistic_gradients: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """The result's gradients (T, 3, 3) at t on top of the artistic face's, written into ``out``."""
-        np.minimum(1.0, (1.0 - t) * self.gains, out=self._amounts)
-        return compose_scaled_onto(self.rotation, self.stretch, self._amounts, artistic_gradients, out)
+    def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
+        """The result's gradients (T, 3, 3) at t, written into ``out``."""
+        style = self.style
+        return imprint_gradients(t, self.rotation, self.stretch, style.identity_gains, self.full, style.gradients,
+                                 style.base_change, style.humanise_gains, self.full_both, out)
 
 
 def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:
@@ -287,8 +331,8 @@ class IdentityBlend:
         self._taken = 0
 
     def _prepare_imprint(self) -> None:
-        self._imprint = Imprint(self.model, self.human.vertices)
-        self._artistic_gradients = self.artistic_features.gradients()
+        self._imprint_style = ImprintStyle(self.model, self.artistic_features)
+        self._imprint = Imprint(self.model, self.human.vertices, self._imprint_style)
 
     def _prepare_baseline_texture(self) -> None:
         space = self.model.texture
@@ -336,7 +380,7 @@ class IdentityBlend:
             return "transferred: " + ", ".join(
                 f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items())
         if self.mode == "imprint":
-            gains = self._imprint.gains
+            gains = self._imprint_style.identity_gains
             inner, outline = min(1.0, (1.0 - t) * gains.max()), (1.0 - t) * gains.min()
             return f"human's change taken: inner face {100 * inner:.0f} %, outline {100 * outline:.0f} %"
         return f"{MODE_LABELS[self.mode]}: {100 * (1.0 - t):.0f} % of the way to the human"
@@ -410,7 +454,7 @@ class IdentityBlend:
         elif self.mode == "imprint":
             self.timings["selection"] = self.timings["pca"] = 0.0
             started = time.perf_counter()
-            gradients = self._imprint.gradients(t, self._artistic_gradients, self._gradients)
+            gradients = self._imprint.gradients(t, self._gradients)
         else:
             self.timings["selection"] = self.timings["pca"] = 0.0
             started = time.perf_counter()

@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from .blend import DEFAULT_MODE, Imprint, check_threshold, imprint_texture_change, normalised_scores
+from .blend import DEFAULT_MODE, Imprint, ImprintStyle, check_threshold, imprint_texture_change, normalised_scores
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError
 from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
@@ -141,7 +141,7 @@ class CrowdStyle:
         self.artistic = artistic
         self.centroid = artistic.vertices.mean(axis=0)
         features = model.features(artistic.vertices)
-        self._artistic_gradients = features.gradients()
+        self._imprint_style = ImprintStyle(model, features) if mode == "imprint" else None
         self._artistic_features = {name: features.space(name) for name in GEOMETRY_SPACES}
         self._artistic_coefficients = {
             name: model.spaces[name].project(vector) for name, vector in self._artistic_features.items()
@@ -167,7 +167,7 @@ class CrowdStyle:
     def _vertices(self, vertices: np.ndarray, t: float) -> np.ndarray:
         model = self.model
         if self.mode == "imprint":
-            gradients = Imprint(model, vertices).gradients(t, self._artistic_gradients, self._gradients)
+            gradients = Imprint(model, vertices, self._imprint_style).gradients(t, self._gradients)
             return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
         repaired = model.identity_features(vertices)
         blended = {}

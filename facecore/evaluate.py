@@ -25,7 +25,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .blend import MODES, IdentityBlend, check_threshold
+from .blend import MODE_LABELS, MODES, IdentityBlend, check_threshold
 from .dataset import DATASET_SEED, HELD_OUT_SEED_BASE, held_out_human, identity_weights
 from .errors import OutputError, ParameterError
 from .meshio import Face, atomic_file
@@ -70,13 +70,13 @@ EQUAL_RETENTION_LEVELS = 5
 PAPER_RATES = {"ie": 0.885, "linear": 0.621}
 """The paper's recognition rates (Section 6): identity engineering and linear interpolation."""
 REPORT_NAMES = ("evaluation.json", "evaluation.csv", "evaluation.png")
-METHOD_LABELS = {"ie": "identity engineering", "linear": "linear interpolation", "transfer": "deformation transfer"}
+METHOD_LABELS = MODE_LABELS
 TIE_TOLERANCE = 1e-12
 LABELLED_THRESHOLDS = (0.0, 0.1, 0.3, 0.6)
-LABEL_OFFSETS = {"ie": (5, -11), "linear": (4, -11), "transfer": (-16, 5)}
+LABEL_OFFSETS = {"imprint": (-20, 6), "ie": (5, -11), "linear": (4, -11), "transfer": (6, -4)}
 DEFAULT_LABEL_OFFSET = (4, -11)
-METHOD_COLOURS = {"ie": "#1f77b4", "linear": "#ff7f0e", "transfer": "#2ca02c"}
-SPARE_COLOURS = ("#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+METHOD_COLOURS = {"imprint": "#d62728", "ie": "#1f77b4", "linear": "#ff7f0e", "transfer": "#2ca02c"}
+SPARE_COLOURS = ("#9467bd", "#8c564b", "#e377c2", "#17becf")
 """Colours of methods without one in ``METHOD_COLOURS`` (by their index in ``MODES``)."""
 NETWORK_FACE_UNITS = 1.5
 """Progress units (geometry blends of one human and style over the sweep) per face the network

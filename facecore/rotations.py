@@ -272,48 +272,72 @@ def symmetric_to_matrix(stretches: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, fastmath=True)
-def compose_scaled_onto(rotvecs, stretches, amounts, base, out):
-    """F = exp(a ω) · (I + a (S − I)) · B for every triangle, written into ``out``.
+@numba.njit(cache=True, inline="always")
+def _scaled_gradient(s, wx, wy, wz, sxx, syy, szz, sxy, sxz, syz):
+    """exp(s ω) · (I + s (S − I)) as nine numbers, row by row."""
+    wx, wy, wz = s * wx, s * wy, s * wz
+    a, b = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
+    r00 = 1.0 - b * (wy * wy + wz * wz)
+    r11 = 1.0 - b * (wx * wx + wz * wz)
+    r22 = 1.0 - b * (wx * wx + wy * wy)
+    r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
+    r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
+    r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
+    sxx, syy, szz = 1.0 + s * (sxx - 1.0), 1.0 + s * (syy - 1.0), 1.0 + s * (szz - 1.0)
+    sxy, sxz, syz = s * sxy, s * sxz, s * syz
+    return (r00 * sxx + r01 * sxy + r02 * sxz, r00 * sxy + r01 * syy + r02 * syz, r00 * sxz + r01 * syz + r02 * szz,
+            r10 * sxx + r11 * sxy + r12 * sxz, r10 * sxy + r11 * syy + r12 * syz, r10 * sxz + r11 * syz + r12 * szz,
+            r20 * sxx + r21 * sxy + r22 * sxz, r20 * sxy + r21 * syy + r22 * syz, r20 * sxz + r21 * syz + r22 * szz)
 
-    The imprint's per-update kernel: a human's deformation from the average face (ω, S), scaled
-    per triangle by a, applied on top of the artistic face's gradient B.
+
+@numba.njit(cache=True, inline="always")
+def _matrix(m, k):
+    """Row k of a (T, 3, 3) array as nine numbers."""
+    return (m[k, 0, 0], m[k, 0, 1], m[k, 0, 2], m[k, 1, 0], m[k, 1, 1], m[k, 1, 2], m[k, 2, 0], m[k, 2, 1], m[k, 2, 2])
+
+
+@numba.njit(cache=True, fastmath=True)
+def imprint_gradients(t, rotvecs, stretches, identity_gains, full_human, base, base_change, humanise_gains, full_both,
+                      out):
+    """The imprint's per-update kernel, written into ``out`` (T, 3, 3).
+
+    Per triangle, with a = min(1, (1 − t) · identity_gain) and b = min(1, (1 − t) · humanise_gain):
+    the human's deformation from the average face (ω, S) scaled by a, exp(a ω) · (I + a (S − I)),
+    applied on top of the artistic face's gradient moved b of the way to its humanised form,
+    base + b · base_change. Where both a and b have reached 1 (the inner face, soon after t
+    leaves 1) the product is read, precomputed, from ``full_both``; where a has, the human's
+    factor from ``full_human``.
 
     Parameters
     ----------
+    t : float
     rotvecs : (T, 3) float64
     stretches : (T, 6) float64
         Symmetric factors as xx, yy, zz, xy, xz, yz.
-    amounts : (T,) float64
-    base : (T, 3, 3) float64
+    identity_gains, humanise_gains : (T,) float64
+    full_human, base, base_change, full_both : (T, 3, 3) float64
+        The human's factor at a = 1; the artistic gradient and its change at b = 1; the product
+        at a = b = 1.
     out : (T, 3, 3) float64
     """
-    for t in range(rotvecs.shape[0]):
-        s = amounts[t]
-        wx, wy, wz = s * rotvecs[t, 0], s * rotvecs[t, 1], s * rotvecs[t, 2]
-        a, b = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
-        r00 = 1.0 - b * (wy * wy + wz * wz)
-        r11 = 1.0 - b * (wx * wx + wz * wz)
-        r22 = 1.0 - b * (wx * wx + wy * wy)
-        r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
-        r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
-        r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
-        sxx = 1.0 + s * (stretches[t, 0] - 1.0)
-        syy = 1.0 + s * (stretches[t, 1] - 1.0)
-        szz = 1.0 + s * (stretches[t, 2] - 1.0)
-        sxy, sxz, syz = s * stretches[t, 3], s * stretches[t, 4], s * stretches[t, 5]
-        m00 = r00 * sxx + r01 * sxy + r02 * sxz
-        m01 = r00 * sxy + r01 * syy + r02 * syz
-        m02 = r00 * sxz + r01 * syz + r02 * szz
-        m10 = r10 * sxx + r11 * sxy + r12 * sxz
-        m11 = r10 * sxy + r11 * syy + r12 * syz
-        m12 = r10 * sxz + r11 * syz + r12 * szz
-        m20 = r20 * sxx + r21 * sxy + r22 * sxz
-        m21 = r20 * sxy + r21 * syy + r22 * syz
-        m22 = r20 * sxz + r21 * syz + r22 * szz
-        for j in range(3):
-            b0, b1, b2 = base[t, 0, j], base[t, 1, j], base[t, 2, j]
-            out[t, 0, j] = m00 * b0 + m01 * b1 + m02 * b2
-            out[t, 1, j] = m10 * b0 + m11 * b1 + m12 * b2
-            out[t, 2, j] = m20 * b0 + m21 * b1 + m22 * b2
+    rest = 1.0 - t
+    for k in range(rotvecs.shape[0]):
+        a = rest * identity_gains[k]
+        b = min(1.0, rest * humanise_gains[k])
+        if a >= 1.0 and b >= 1.0:
+            for i in range(3):
+                for j in range(3):
+                    out[k, i, j] = full_both[k, i, j]
+            continue
+        if a >= 1.0:
+            h = _matrix(full_human, k)
+        else:
+            h = _scaled_gradient(a, rotvecs[k, 0], rotvecs[k, 1], rotvecs[k, 2], stretches[k, 0], stretches[k, 1],
+                                 stretches[k, 2], stretches[k, 3], stretches[k, 4], stretches[k, 5])
+        for i in range(3):
+            h0, h1, h2 = h[3 * i], h[3 * i + 1], h[3 * i + 2]
+            for j in range(3):
+                out[k, i, j] = (h0 * (base[k, 0, j] + b * base_change[k, 0, j])
+                                + h1 * (base[k, 1, j] + b * base_change[k, 1, j])
+                                + h2 * (base[k, 2, j] + b * base_change[k, 2, j]))
     return out
