@@ -47,8 +47,8 @@ MODES = ("imprint", "ie", "linear", "transfer")
 DEFAULT_MODE = "imprint"
 IMPRINT_GAIN = 10.0
 """How many times sooner than the head's outline the inner face takes the human's deformation."""
-HUMANISE_GAIN = 5.0
-"""How many times sooner the inner face gives up its part in the human space for the average's."""
+HUMANISE_SHARE = 0.5
+"""How much of the artistic face's part in the human space a triangle gives up, at full amount."""
 IMPRINT_REACH = 0.2
 """Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
 INNER_FACE_LANDMARKS = slice(17, 68)
@@ -119,31 +119,30 @@ class ImprintStyle:
 
     Attributes
     ----------
-    rotation, stretch : (T, 3), (T, 6) float64
-        The artistic face's features.
+    gains : (T,) float64
+        ``imprint_gains``.
+    gradients : (T, 3, 3) float64
+        The artistic face's gradients F_c.
     span_rotation, span_stretch : (T, 3), (T, 6) float64
-        Their part in the human space, relative to its mean (the projection's reconstruction).
-    identity_gains, humanise_gains : (T,) float64
-        ``imprint_gains`` with ``IMPRINT_GAIN`` and ``HUMANISE_GAIN``.
-    full_base : (T, 3, 3) float64
-        The base gradient with all of the part in the human space given up.
+        The artistic features' part in the human space, relative to its mean (the projection's
+        reconstruction).
+    base_change : (T, 3, 3) float64
+        ``HUMANISE_SHARE`` of the way from F_c to the humanised gradient F_c°, the artistic
+        features less their part in the human space.
     """
 
     def __init__(self, model: FaceModel, features: GeometryFeatures):
         n = model.reference.n_faces
-        self.rotation = np.ascontiguousarray(features.log_rotation)
-        self.stretch = np.ascontiguousarray(features.stretch)
         span = {}
         for name, space in model.spaces.items():
             coefficients = space.project(features.space(name))
             span[name] = (coefficients.astype(np.float32) @ space.basis).astype(np.float64)
         self.span_rotation = span["logR"].reshape(n, 3)
         self.span_stretch = span["S"].reshape(n, 6)
-        self.identity_gains = imprint_gains(model.reference, model.average, IMPRINT_GAIN)
-        self.humanise_gains = imprint_gains(model.reference, model.average, HUMANISE_GAIN)
+        self.gains = imprint_gains(model.reference, model.average)
         self.gradients = features.gradients()
-        self.full_base = GeometryFeatures(self.rotation - self.span_rotation, self.stretch - self.span_stretch).gradients()
-        self.base_change = self.full_base - self.gradients
+        humanised = GeometryFeatures(features.log_rotation - self.span_rotation, features.stretch - self.span_stretch)
+        self.base_change = HUMANISE_SHARE * (humanised.gradients() - self.gradients)
 
 
 class Imprint:
@@ -165,13 +164,13 @@ class Imprint:
         self.rotation = np.ascontiguousarray(human.log_rotation)
         self.stretch = np.ascontiguousarray(human.stretch)
         self.full = human.gradients()
-        self.full_both = self.full @ style.full_base
+        self.full_both = self.full @ (style.gradients + style.base_change)
 
     def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
         """The result's gradients (T, 3, 3) at t, written into ``out``."""
         style = self.style
-        return imprint_gradients(t, self.rotation, self.stretch, style.identity_gains, self.full, style.gradients,
-                                 style.base_change, style.humanise_gains, self.full_both, out)
+        return imprint_gradients(t, self.rotation, self.stretch, style.gains, self.full, style.gradients,
+                                 style.base_change, self.full_both, out)
 
 
 def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:
@@ -380,7 +379,7 @@ class IdentityBlend:
             return "transferred: " + ", ".join(
                 f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items())
         if self.mode == "imprint":
-            gains = self._imprint_style.identity_gains
+            gains = self._imprint_style.gains
             inner, outline = min(1.0, (1.0 - t) * gains.max()), (1.0 - t) * gains.min()
             return f"human's change taken: inner face {100 * inner:.0f} %, outline {100 * outline:.0f} %"
         return f"{MODE_LABELS[self.mode]}: {100 * (1.0 - t):.0f} % of the way to the human"

@@ -297,16 +297,13 @@ def _matrix(m, k):
 
 
 @numba.njit(cache=True, fastmath=True)
-def imprint_gradients(t, rotvecs, stretches, identity_gains, full_human, base, base_change, humanise_gains, full_both,
-                      out):
+def imprint_gradients(t, rotvecs, stretches, gains, full_human, base, base_change, full_both, out):
     """The imprint's per-update kernel, written into ``out`` (T, 3, 3).
 
-    Per triangle, with a = min(1, (1 − t) · identity_gain) and b = min(1, (1 − t) · humanise_gain):
-    the human's deformation from the average face (ω, S) scaled by a, exp(a ω) · (I + a (S − I)),
-    applied on top of the artistic face's gradient moved b of the way to its humanised form,
-    base + b · base_change. Where both a and b have reached 1 (the inner face, soon after t
-    leaves 1) the product is read, precomputed, from ``full_both``; where a has, the human's
-    factor from ``full_human``.
+    Per triangle, with a = min(1, (1 − t) · gain): the human's deformation from the average face
+    (ω, S) scaled by a, exp(a ω) · (I + a (S − I)), applied on top of the artistic gradient moved
+    by a · base_change toward its humanised form. Where a has reached 1 (the inner face, soon
+    after t leaves 1) the product is read, precomputed, from ``full_both``.
 
     Parameters
     ----------
@@ -314,30 +311,26 @@ def imprint_gradients(t, rotvecs, stretches, identity_gains, full_human, base, b
     rotvecs : (T, 3) float64
     stretches : (T, 6) float64
         Symmetric factors as xx, yy, zz, xy, xz, yz.
-    identity_gains, humanise_gains : (T,) float64
+    gains : (T,) float64
     full_human, base, base_change, full_both : (T, 3, 3) float64
-        The human's factor at a = 1; the artistic gradient and its change at b = 1; the product
-        at a = b = 1.
+        The human's factor at a = 1; the artistic gradient and its change at a = 1; the product
+        at a = 1.
     out : (T, 3, 3) float64
     """
     rest = 1.0 - t
     for k in range(rotvecs.shape[0]):
-        a = rest * identity_gains[k]
-        b = min(1.0, rest * humanise_gains[k])
-        if a >= 1.0 and b >= 1.0:
+        a = rest * gains[k]
+        if a >= 1.0:
             for i in range(3):
                 for j in range(3):
                     out[k, i, j] = full_both[k, i, j]
             continue
-        if a >= 1.0:
-            h = _matrix(full_human, k)
-        else:
-            h = _scaled_gradient(a, rotvecs[k, 0], rotvecs[k, 1], rotvecs[k, 2], stretches[k, 0], stretches[k, 1],
-                                 stretches[k, 2], stretches[k, 3], stretches[k, 4], stretches[k, 5])
+        h = _scaled_gradient(a, rotvecs[k, 0], rotvecs[k, 1], rotvecs[k, 2], stretches[k, 0], stretches[k, 1],
+                             stretches[k, 2], stretches[k, 3], stretches[k, 4], stretches[k, 5])
         for i in range(3):
             h0, h1, h2 = h[3 * i], h[3 * i + 1], h[3 * i + 2]
             for j in range(3):
-                out[k, i, j] = (h0 * (base[k, 0, j] + b * base_change[k, 0, j])
-                                + h1 * (base[k, 1, j] + b * base_change[k, 1, j])
-                                + h2 * (base[k, 2, j] + b * base_change[k, 2, j]))
+                out[k, i, j] = (h0 * (base[k, 0, j] + a * base_change[k, 0, j])
+                                + h1 * (base[k, 1, j] + a * base_change[k, 1, j])
+                                + h2 * (base[k, 2, j] + a * base_change[k, 2, j]))
     return out
