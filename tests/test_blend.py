@@ -105,10 +105,9 @@ def test_linear_mode_ends_are_the_two_inputs(model, demo):
 def test_transfer_mode_with_the_average_human_gives_the_artistic_face(model, demo, reference):
     _, artistic = demo
     average = facecore.Face(model.average, reference.faces, reference.uv)
-    for mode in ("transfer", "imprint"):
-        blend = IdentityBlend(model, average, artistic, mode=mode)
-        for t in (0.0, 0.5, 1.0):
-            assert np.abs(blend.at(t).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
+    transfer = IdentityBlend(model, average, artistic, mode="transfer")
+    for t in (0.0, 0.5, 1.0):
+        assert np.abs(transfer.at(t).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
 
 
 def test_transfer_mode_applies_the_human_change_on_the_artistic_face(model, demo):
@@ -133,21 +132,36 @@ def test_imprint_gains_are_highest_on_the_inner_face(model, reference):
     assert areas[gains < 1.1].sum() > 0.5 * areas.sum()  # the head outside the features
 
 
-def test_imprint_kernel_is_the_scaled_human_change_composed_onto_the_artistic_face(imprint, model):
-    t = 0.7
-    amounts = np.minimum(1.0, (1 - t) * imprint._imprint.gains)[:, None]
-    human = model.identity_features(imprint.human.vertices)
+def test_imprint_kernel_composes_the_scaled_human_change_onto_the_humanised_artistic_gradient(imprint, model):
+    from facecore.blend import HUMANISE_SHARE
+
+    style, human = imprint._imprint_style, model.identity_features(imprint.human.vertices)
     identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
-    scaled = GeometryFeatures(amounts * human.log_rotation, identity + amounts * (human.stretch - identity))
-    expected = scaled.gradients() @ imprint.artistic_features.gradients()
-    out = np.empty_like(expected)
-    assert np.allclose(imprint._imprint.gradients(t, imprint.artistic_features.gradients(), out), expected, atol=1e-12)
+    artistic = imprint.artistic_features
+    humanised = GeometryFeatures(artistic.log_rotation - style.span_rotation, artistic.stretch - style.span_stretch)
+    out = np.empty((model.reference.n_faces, 3, 3))
+    for t in (1.0, 0.93, 0.7, 0.0):
+        a = np.minimum(1.0, (1 - t) * style.gains)[:, None]
+        scaled = GeometryFeatures(a * human.log_rotation, identity + a * (human.stretch - identity))
+        base = artistic.gradients() + HUMANISE_SHARE * a[:, :, None] * (humanised.gradients() - artistic.gradients())
+        assert np.allclose(imprint._imprint.gradients(t, out), scaled.gradients() @ base, atol=1e-12)
+
+
+def test_imprint_gives_up_only_the_artistic_part_in_the_human_space(imprint, model):
+    """At b = 1 the artistic face keeps its residue and takes the human space's mean."""
+    style = imprint._imprint_style
+    for name, span in (("logR", style.span_rotation), ("S", style.span_stretch)):
+        space = model.spaces[name]
+        artistic = imprint.artistic_features.space(name)
+        humanised = artistic - span.ravel()
+        assert np.abs(space.project(humanised)).max() < 1e-3 * np.abs(space.project(artistic)).max()
+        assert np.allclose(space.residual(humanised), space.residual(artistic), atol=1e-6)
 
 
 def test_imprint_moves_monotonically_toward_the_human_inner_face_first(imprint, model, reference, demo):
     _, artistic = demo
     full = imprint.vertices_at(0.0)
-    inner = np.unique(reference.faces[imprint._imprint.gains > 5.0])
+    inner = np.unique(reference.faces[imprint._imprint_style.gains > 5.0])
     towards, away, inner_share = [], [], []
     for t in np.linspace(1.0, 0.0, 21):
         vertices = imprint.vertices_at(t)
@@ -160,12 +174,14 @@ def test_imprint_moves_monotonically_toward_the_human_inner_face_first(imprint, 
     assert inner_share[2] > 0.6 and inner_share[2] > 1.5 * (away[2] / away[-1])
 
 
-def test_imprint_keeps_the_artistic_residue_as_identity_engineering_does(model, demo):
-    """IE keeps the residue exactly in its features, and the solve then changes it; the imprint
-    composes onto it. After the solve both keep it alike (with the default model, S: 0.28 and 0.26
-    of its norm changed, log R: 0.50 and 0.61), where linear interpolation replaces it (1.06, 1.11)."""
+def test_imprint_keeps_the_artistic_residue_where_linear_interpolation_replaces_it(model, demo):
+    """The imprint composes onto the artistic face and gives up only its part in the human space;
+    what changes its residue is the human's own deformation outside the space and the solve. With
+    the default model, at t = 0, the share of the residue's norm changed after the solve is (S,
+    log R): imprint 0.43, 0.68; identity engineering 0.26, 0.61; transfer 0.59, 0.63; linear
+    interpolation, which replaces it, 1.06, 1.11."""
     changed = {}
-    for mode in ("imprint", "ie", "linear"):
+    for mode in ("imprint", "linear"):
         blend = IdentityBlend(model, *demo, mode=mode)
         result = model.features(blend.vertices_at(0.0))
         changed[mode] = {}
@@ -173,7 +189,6 @@ def test_imprint_keeps_the_artistic_residue_as_identity_engineering_does(model, 
             residue = space.residual(blend.artistic_features.space(name))
             changed[mode][name] = np.linalg.norm(space.residual(result.space(name)) - residue) / np.linalg.norm(residue)
     for name in model.spaces:
-        assert changed["imprint"][name] < 1.2 * changed["ie"][name]
         assert changed["imprint"][name] < 0.8 * changed["linear"][name]
 
 
