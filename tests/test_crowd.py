@@ -37,12 +37,14 @@ def one_error_line(stderr):
     return lines[0]
 
 
-def test_character_is_the_identity_blend(model, demo):
+@pytest.mark.parametrize("mode", ["imprint", "ie"])
+def test_character_is_the_identity_blend(model, demo, mode):
     human, cartoon = demo
     assert np.array_equal(texture_tone(human.texture, model), model.texture.split(human.texture).tone)
-    style = CrowdStyle(model, cartoon)
+    style = CrowdStyle(model, cartoon, mode)
+    assert style.mode == mode
     for person in (human, sampled_human(model, 2)):
-        blend = IdentityBlend(model, person, cartoon)
+        blend = IdentityBlend(model, person, cartoon, mode=mode)
         for t in (0.0, T, 1.0):
             expected = blend.at(t)
             character = style.character(person, t)
@@ -50,6 +52,13 @@ def test_character_is_the_identity_blend(model, demo):
             assert np.abs(character.texture.astype(int) - expected.texture).max() <= 1
     fast, slow = style.sampled_character(2, T), style.character(sampled_human(model, 2), T)
     assert np.array_equal(fast.vertices, slow.vertices) and np.array_equal(fast.texture, slow.texture)
+
+
+def test_a_crowd_refuses_the_baselines(model, demo):
+    from facecore.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="imprint, ie"):
+        CrowdStyle(model, demo[1], "linear")
 
 
 @pytest.fixture(scope="module")
