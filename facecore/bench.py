@@ -129,13 +129,14 @@ def run_benchmark(
         )
         say("slider sweeps")
 
-        def full_update(t):
-            blend.vertices_at(t)
-            blend.texture_at(t)
+        def full_update_of(which):
+            def full_update(t):
+                which.vertices_at(t)
+                which.texture_at(t)
 
-        def default_full_update(t):
-            default.vertices_at(t)
-            default.texture_at(t)
+            return full_update
+
+        full_update, default_full_update = full_update_of(blend), full_update_of(default)
 
         core_sweep, core_stages, plain_sweep, jumps = [], {s: [] for s in GEOMETRY_STAGES}, [], []
         full_sweep, full_stages, full_jumps = [], {s: [] for s in STAGES}, []

@@ -163,14 +163,13 @@ class Imprint:
         self.style = style
         self.rotation = np.ascontiguousarray(human.log_rotation)
         self.stretch = np.ascontiguousarray(human.stretch)
-        self.full = human.gradients()
-        self.full_both = self.full @ (style.gradients + style.base_change)
+        self.full_both = human.gradients() @ (style.gradients + style.base_change)
 
     def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
         """The result's gradients (T, 3, 3) at t, written into ``out``."""
         style = self.style
-        return imprint_gradients(t, self.rotation, self.stretch, style.gains, self.full, style.gradients,
-                                 style.base_change, self.full_both, out)
+        return imprint_gradients(t, self.rotation, self.stretch, style.gains, style.gradients, style.base_change,
+                                 self.full_both, out)
 
 
 def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:

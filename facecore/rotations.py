@@ -227,6 +227,21 @@ def exp_rotations(rotvecs):
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def _rotated_stretch(wx, wy, wz, sxx, syy, szz, sxy, sxz, syz):
+    """exp(ω) · S as nine numbers, row by row (S symmetric: xx, yy, zz, xy, xz, yz)."""
+    a, b = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
+    r00 = 1.0 - b * (wy * wy + wz * wz)
+    r11 = 1.0 - b * (wx * wx + wz * wz)
+    r22 = 1.0 - b * (wx * wx + wy * wy)
+    r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
+    r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
+    r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
+    return (r00 * sxx + r01 * sxy + r02 * sxz, r00 * sxy + r01 * syy + r02 * syz, r00 * sxz + r01 * syz + r02 * szz,
+            r10 * sxx + r11 * sxy + r12 * sxz, r10 * sxy + r11 * syy + r12 * syz, r10 * sxz + r11 * syz + r12 * szz,
+            r20 * sxx + r21 * sxy + r22 * sxz, r20 * sxy + r21 * syy + r22 * syz, r20 * sxz + r21 * syz + r22 * szz)
+
+
 @numba.njit(cache=True, fastmath=True)
 def compose_gradients(rotvecs, stretches, out):
     """F = exp(ω) · S for every triangle, written into ``out``.
@@ -241,25 +256,11 @@ def compose_gradients(rotvecs, stretches, out):
     out : (T, 3, 3) float64
     """
     for t in range(rotvecs.shape[0]):
-        wx, wy, wz = rotvecs[t, 0], rotvecs[t, 1], rotvecs[t, 2]
-        a, b = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
-        r00 = 1.0 - b * (wy * wy + wz * wz)
-        r11 = 1.0 - b * (wx * wx + wz * wz)
-        r22 = 1.0 - b * (wx * wx + wy * wy)
-        r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
-        r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
-        r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
-        sxx, syy, szz = stretches[t, 0], stretches[t, 1], stretches[t, 2]
-        sxy, sxz, syz = stretches[t, 3], stretches[t, 4], stretches[t, 5]
-        out[t, 0, 0] = r00 * sxx + r01 * sxy + r02 * sxz
-        out[t, 0, 1] = r00 * sxy + r01 * syy + r02 * syz
-        out[t, 0, 2] = r00 * sxz + r01 * syz + r02 * szz
-        out[t, 1, 0] = r10 * sxx + r11 * sxy + r12 * sxz
-        out[t, 1, 1] = r10 * sxy + r11 * syy + r12 * syz
-        out[t, 1, 2] = r10 * sxz + r11 * syz + r12 * szz
-        out[t, 2, 0] = r20 * sxx + r21 * sxy + r22 * sxz
-        out[t, 2, 1] = r20 * sxy + r21 * syy + r22 * syz
-        out[t, 2, 2] = r20 * sxz + r21 * syz + r22 * szz
+        m = _rotated_stretch(rotvecs[t, 0], rotvecs[t, 1], rotvecs[t, 2], stretches[t, 0], stretches[t, 1],
+                             stretches[t, 2], stretches[t, 3], stretches[t, 4], stretches[t, 5])
+        for i in range(3):
+            for j in range(3):
+                out[t, i, j] = m[3 * i + j]
     return out
 
 
@@ -275,29 +276,12 @@ def symmetric_to_matrix(stretches: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True, inline="always")
 def _scaled_gradient(s, wx, wy, wz, sxx, syy, szz, sxy, sxz, syz):
     """exp(s ω) · (I + s (S − I)) as nine numbers, row by row."""
-    wx, wy, wz = s * wx, s * wy, s * wz
-    a, b = _rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
-    r00 = 1.0 - b * (wy * wy + wz * wz)
-    r11 = 1.0 - b * (wx * wx + wz * wz)
-    r22 = 1.0 - b * (wx * wx + wy * wy)
-    r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
-    r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
-    r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
-    sxx, syy, szz = 1.0 + s * (sxx - 1.0), 1.0 + s * (syy - 1.0), 1.0 + s * (szz - 1.0)
-    sxy, sxz, syz = s * sxy, s * sxz, s * syz
-    return (r00 * sxx + r01 * sxy + r02 * sxz, r00 * sxy + r01 * syy + r02 * syz, r00 * sxz + r01 * syz + r02 * szz,
-            r10 * sxx + r11 * sxy + r12 * sxz, r10 * sxy + r11 * syy + r12 * syz, r10 * sxz + r11 * syz + r12 * szz,
-            r20 * sxx + r21 * sxy + r22 * sxz, r20 * sxy + r21 * syy + r22 * syz, r20 * sxz + r21 * syz + r22 * szz)
-
-
-@numba.njit(cache=True, inline="always")
-def _matrix(m, k):
-    """Row k of a (T, 3, 3) array as nine numbers."""
-    return (m[k, 0, 0], m[k, 0, 1], m[k, 0, 2], m[k, 1, 0], m[k, 1, 1], m[k, 1, 2], m[k, 2, 0], m[k, 2, 1], m[k, 2, 2])
+    return _rotated_stretch(s * wx, s * wy, s * wz, 1.0 + s * (sxx - 1.0), 1.0 + s * (syy - 1.0),
+                            1.0 + s * (szz - 1.0), s * sxy, s * sxz, s * syz)
 
 
 @numba.njit(cache=True, fastmath=True)
-def imprint_gradients(t, rotvecs, stretches, gains, full_human, base, base_change, full_both, out):
+def imprint_gradients(t, rotvecs, stretches, gains, base, base_change, full_both, out):
     """The imprint's per-update kernel, written into ``out`` (T, 3, 3).
 
     Per triangle, with a = min(1, (1 − t) · gain): the human's deformation from the average face
@@ -312,9 +296,8 @@ def imprint_gradients(t, rotvecs, stretches, gains, full_human, base, base_chang
     stretches : (T, 6) float64
         Symmetric factors as xx, yy, zz, xy, xz, yz.
     gains : (T,) float64
-    full_human, base, base_change, full_both : (T, 3, 3) float64
-        The human's factor at a = 1; the artistic gradient and its change at a = 1; the product
-        at a = 1.
+    base, base_change, full_both : (T, 3, 3) float64
+        The artistic gradient and its change at a = 1; the product at a = 1.
     out : (T, 3, 3) float64
     """
     rest = 1.0 - t
