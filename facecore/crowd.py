@@ -141,16 +141,20 @@ class CrowdStyle:
         self.artistic = artistic
         self.centroid = artistic.vertices.mean(axis=0)
         features = model.features(artistic.vertices)
+        # Each mode prepares only what its characters read: the imprint projects the artistic
+        # features inside its style, identity engineering keeps them and their coefficients.
         self._imprint_style = ImprintStyle(model, features) if mode == "imprint" else None
-        self._artistic_features = {name: features.space(name) for name in GEOMETRY_SPACES}
-        self._artistic_coefficients = {
-            name: model.spaces[name].project(vector) for name, vector in self._artistic_features.items()
-        }
+        if mode == "ie":
+            self._artistic_features = {name: features.space(name) for name in GEOMETRY_SPACES}
+            self._artistic_coefficients = {
+                name: model.spaces[name].project(vector) for name, vector in self._artistic_features.items()
+            }
         self.texture = None
         layout = reference_layout_texture(artistic, model.reference) if space is not None else None
         if layout is not None:
             self.texture = space.split(layout)
-            self._artistic_tone_coefficients = space.project(self.texture.tone)
+            if mode == "ie":
+                self._artistic_tone_coefficients = space.project(self.texture.tone)
             self._hue_coefficients = hue_coefficients(self.texture.hue)
             if self.own_mesh is not None and self.own_mesh.texture is not None:
                 self._own_coefficients = hue_coefficients(self.own_mesh.texture.hue)
