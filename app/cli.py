@@ -31,9 +31,11 @@ class _ProgressBar:
         if self._bar is None:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=100, file=sys.stderr, leave=False, bar_format="{desc} {percentage:3.0f}%|{bar}|")
+            self._bar = tqdm(
+                total=100, file=sys.stderr, leave=False, bar_format="{desc} {percentage:3.0f}%|{bar}|"
+            )
         self._bar.set_description_str(f"{self._title} ({message})", refresh=False)
-        self._bar.n = int(round(100 * fraction))
+        self._bar.n = round(100 * fraction)
         self._bar.refresh()
 
     def close(self) -> None:
@@ -135,13 +137,17 @@ def _command_blend(args) -> int:
         artistic = registration if registration is not None and not args.reference_topology else face
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
-    written = facecore.save_obj(result, args.output, scale=export_scale(blend.own_mesh is not None, args.units))
+    written = facecore.save_obj(
+        result, args.output, scale=export_scale(blend.own_mesh is not None, args.units)
+    )
     if blend.own_mesh is not None:
         units = f"on the artist's own mesh, in its own units ({blend.own_mesh.frame.describe()})"
     else:
         units = f"in {args.units}"
-    print(f"wrote {', '.join(str(p) for p in written)} {units} (t={args.threshold:g}, {args.mode}; "
-          f"{blend.describe(args.threshold)})")
+    print(
+        f"wrote {', '.join(str(p) for p in written)} {units} (t={args.threshold:g}, {args.mode}; "
+        f"{blend.describe(args.threshold)})"
+    )
     return 0
 
 
@@ -167,7 +173,7 @@ def _command_crowd(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise facecore.ParameterError(f"--workers must be at least 1, got {args.workers}")
     artistic = _load_checked(args.artistic) if args.artistic else None
-    from app.render import render_crowd
+    from .render import render_crowd
 
     model = _load_model(args)
     if artistic is None:
@@ -177,8 +183,18 @@ def _command_crowd(args) -> int:
         artistic = registration if registration is not None and not args.reference_topology else face
     bar = _ProgressBar("making the crowd")
     try:
-        result = make_crowd(model, artistic, humans, args.threshold, args.output, workers=args.workers,
-                            progress=bar, sheet=render_crowd, units=args.units, mode=args.mode)
+        result = make_crowd(
+            model,
+            artistic,
+            humans,
+            args.threshold,
+            args.output,
+            workers=args.workers,
+            progress=bar,
+            sheet=render_crowd,
+            units=args.units,
+            mode=args.mode,
+        )
     finally:
         bar.close()
     print(
@@ -192,7 +208,7 @@ def _command_crowd(args) -> int:
 def _command_bench(args) -> int:
     if args.window:
         _require_display("embody bench --window")
-        from app.latency import format_window_report, window_benchmark
+        from .latency import format_window_report, window_benchmark
 
         report = window_benchmark(args.model, rounds=args.rounds)
         print(json.dumps(report, indent=2) if args.json else format_window_report(report))
@@ -216,14 +232,16 @@ def _command_dataset_sheet(args) -> int:
     from facecore.skin import skin_texture, texture_seed
     from facecore.texture import TexelMap
 
-    from app.render import render_sheet, save_png
+    from .render import render_sheet, save_png
 
     facecore.meshio.check_output_path(args.output.with_suffix(".obj"))
     reference = facecore.load_reference()
     layout = TexelMap.of(reference.uv, reference.faces, args.resolution)
     faces, titles = [], []
     for index, vertices in enumerate(sample_humans(reference, args.count)):
-        texture, traits = skin_texture(vertices, reference.landmarks, layout, texture_seed(index, DATASET_SEED))
+        texture, traits = skin_texture(
+            vertices, reference.landmarks, layout, texture_seed(index, DATASET_SEED)
+        )
         faces.append(facecore.Face(vertices, reference.faces, reference.uv, texture))
         extras = [name for name, on in (("beard", traits.beard > 0), ("freckles", traits.freckles > 0)) if on]
         titles.append(f"#{index}  L*={traits.lightness:.0f} {' '.join(extras)}")
@@ -238,8 +256,10 @@ def _print_equal_table(evaluate, methods, title: str, level_name: str, levels, r
         print(title)
     print(f"  {level_name:>8s}  " + "".join(f"{evaluate.method_label(m):>24s}" for m in methods))
     for i, level in enumerate(levels):
-        cells = "".join(f"{100 * rates[m, :, i].mean():14.1f} +/- {100 * rates[m, :, i].std():4.1f} %"
-                        for m in range(len(methods)))
+        cells = "".join(
+            f"{100 * rates[m, :, i].mean():14.1f} +/- {100 * rates[m, :, i].std():4.1f} %"
+            for m in range(len(methods))
+        )
         print(f"  {100 * level:6.2f} %  {cells}" if percent else f"  {level:8.4f}  {cells}")
 
 
@@ -256,7 +276,7 @@ def _command_evaluate(args) -> int:
     evaluate.check_counts(args.humans, args.texture_humans, args.questionnaires)
     thresholds = evaluate.check_thresholds(args.thresholds)
     if args.network:
-        from app.recognition import check_available
+        from .recognition import check_available
 
         check_available()
     loaded = {path: _load_checked(path) for path in args.artistic or ()}
@@ -273,13 +293,21 @@ def _command_evaluate(args) -> int:
     humans = evaluate.held_out_humans(model, args.humans, args.texture_humans)
     network = None
     if args.network:
-        from app.recognition import NetworkObserver
+        from .recognition import NetworkObserver
 
         network = NetworkObserver(model.reference)
     bar = _ProgressBar("evaluating")
     try:
-        result = evaluate.evaluate(model, humans, styles, thresholds=thresholds, questionnaires=args.questionnaires,
-                                   seed=args.seed, network=network, progress=bar)
+        result = evaluate.evaluate(
+            model,
+            humans,
+            styles,
+            thresholds=thresholds,
+            questionnaires=args.questionnaires,
+            seed=args.seed,
+            network=network,
+            progress=bar,
+        )
     finally:
         bar.close()
         if network is not None:
@@ -291,35 +319,70 @@ def _command_evaluate(args) -> int:
     rates = result.recognition_rate()
     methods = result.methods
     observer = "the proportion observer's " if result.has_network else ""
-    print(f"{len(humans)} humans x {len(styles)} styles, {args.questionnaires} questionnaires; "
-          f"{observer}recognition (mean +/- std) at equal geometric style retention:")
+    print(
+        f"{len(humans)} humans x {len(styles)} styles, {args.questionnaires} questionnaires; "
+        f"{observer}recognition (mean +/- std) at equal geometric style retention:"
+    )
     _print_equal_table(evaluate, methods, "", "distance", equal.levels, equal.recognition, True)
-    at_zero = "".join(f"{evaluate.method_label(m)} {100 * rates[i, :, 0].mean():.1f} %, " for i, m in enumerate(methods))
+    at_zero = "".join(
+        f"{evaluate.method_label(m)} {100 * rates[i, :, 0].mean():.1f} %, " for i, m in enumerate(methods)
+    )
     print(f"  at t={result.thresholds[0]:g}: {at_zero.rstrip(', ')}")
     if result.has_network:
-        _print_equal_table(evaluate, methods, "the network observer's recognition at equal geometric style retention:",
-                           "distance", equal.levels, equal.network_recognition, True)
+        _print_equal_table(
+            evaluate,
+            methods,
+            "the network observer's recognition at equal geometric style retention:",
+            "distance",
+            equal.levels,
+            equal.network_recognition,
+            True,
+        )
         network_rates = result.network_recognition_rate()
-        at_zero = "".join(f"{evaluate.method_label(m)} {100 * network_rates[i, :, 0].mean():.1f} %, "
-                          for i, m in enumerate(methods))
+        at_zero = "".join(
+            f"{evaluate.method_label(m)} {100 * network_rates[i, :, 0].mean():.1f} %, "
+            for i, m in enumerate(methods)
+        )
         print(f"  at t={result.thresholds[0]:g}: {at_zero.rstrip(', ')}")
-        _print_equal_table(evaluate, methods, "the proportion observer's recognition at equal network style distance "
-                           "d(result, artistic):", "d", equal_network.levels, equal_network.recognition, False)
-        _print_equal_table(evaluate, methods, "the network observer's recognition at equal network style distance "
-                           "d(result, artistic):", "d", equal_network.levels, equal_network.network_recognition, False)
+        _print_equal_table(
+            evaluate,
+            methods,
+            "the proportion observer's recognition at equal network style distance d(result, artistic):",
+            "d",
+            equal_network.levels,
+            equal_network.recognition,
+            False,
+        )
+        _print_equal_table(
+            evaluate,
+            methods,
+            "the network observer's recognition at equal network style distance d(result, artistic):",
+            "d",
+            equal_network.levels,
+            equal_network.network_recognition,
+            False,
+        )
         style = result.network_style_rate()
         if style is None:
             print("the network's style question (which style was it made from?): trivial with one style")
         else:
-            cells = ", ".join(f"{evaluate.method_label(m)} {100 * style[i, 0]:.1f} %" for i, m in enumerate(methods))
-            print(f"the network tells which of the {len(styles)} styles a result was made from "
-                  f"(chance {100 / len(styles):.1f} %), at t={result.thresholds[0]:g}: {cells}")
+            cells = ", ".join(
+                f"{evaluate.method_label(m)} {100 * style[i, 0]:.1f} %" for i, m in enumerate(methods)
+            )
+            print(
+                f"the network tells which of the {len(styles)} styles a result was made from "
+                f"(chance {100 / len(styles):.1f} %), at t={result.thresholds[0]:g}: {cells}"
+            )
         timing = result.network_observer.get("seconds_per_face", {})
         if timing:
-            print(f"network observer: {result.network_observer.get('faces_described', 0)} faces, "
-                  f"{1000 * timing['render']:.0f} ms render + {1000 * timing['descriptor']:.0f} ms descriptor per face")
-    print(f"wrote {', '.join(str(p) for p in paths)} in {time.perf_counter() - started:.0f} s "
-          f"(measurement {result.seconds:.0f} s)")
+            print(
+                f"network observer: {result.network_observer.get('faces_described', 0)} faces, "
+                f"{1000 * timing['render']:.0f} ms render + {1000 * timing['descriptor']:.0f} ms descriptor per face"
+            )
+    print(
+        f"wrote {', '.join(str(p) for p in paths)} in {time.perf_counter() - started:.0f} s "
+        f"(measurement {result.seconds:.0f} s)"
+    )
     return 0
 
 
@@ -332,12 +395,14 @@ def _require_display(what: str) -> None:
     if sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("QT_QPA_PLATFORM")
     ):
-        raise EmbodyError(f"{what} needs a display (none is set; on a machine without one, run it under xvfb-run)")
+        raise EmbodyError(
+            f"{what} needs a display (none is set; on a machine without one, run it under xvfb-run)"
+        )
 
 
 def _command_screenshot(args) -> int:
     _require_display("embody screenshot")
-    from app.window import screenshot
+    from .window import screenshot
 
     print(f"wrote {screenshot(args.output, args.human, args.artistic, args.threshold, args.model)}")
     return 0
@@ -352,24 +417,40 @@ def _end_start_up() -> None:
 
 def _command_app(args) -> int:
     _require_display("the embody window")
-    from app.window import open_window, run_until_closed
     from facecore.model import default_model_path
+
+    from .window import open_window, run_until_closed
 
     if args.model is None and not default_model_path().exists():
         _end_start_up()  # a first start builds the model, for about 40 s: collect while it does
     window = open_window(args.human, args.artistic, args.threshold, args.model)
     _end_start_up()
     if args.time_open:
-        from app.latency import report_open
+        from .latency import report_open
 
         return report_open(window)
     return run_until_closed()
 
 
+def facecore_version() -> str:
+    """The installed version, read without importing the library (``--version`` stays instant)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("embody")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from facecore.blend import DEFAULT_MODE, MODES
     from facecore.crowd import CROWD_MODES
-    from facecore.evaluate import DEFAULT_HUMANS, DEFAULT_QUESTIONNAIRES, DEFAULT_TEXTURE_HUMANS, DEFAULT_THRESHOLDS
+    from facecore.evaluate import (
+        DEFAULT_HUMANS,
+        DEFAULT_QUESTIONNAIRES,
+        DEFAULT_TEXTURE_HUMANS,
+        DEFAULT_THRESHOLDS,
+    )
     from facecore.frames import EXPORT_UNITS
     from facecore.model import DEFAULT_FACES
 
@@ -378,64 +459,127 @@ def build_parser() -> argparse.ArgumentParser:
         description="Put a human's identity into an artistic face with one slider. "
         "With no command, opens the window on the embedded demo faces.",
     )
+    parser.add_argument("--version", action="version", version=f"embody {facecore_version()}")
     commands = parser.add_subparsers(dest="command")
 
     build = commands.add_parser("build-model", help="build (and cache) the face model")
-    build.add_argument("--faces", type=int, default=DEFAULT_FACES, help=f"sampled humans (default {DEFAULT_FACES})")
-    build.add_argument("--from", dest="source", metavar="DIR", help="build from a folder of reference-topology meshes")
+    build.add_argument(
+        "--faces", type=int, default=DEFAULT_FACES, help=f"sampled humans (default {DEFAULT_FACES})"
+    )
+    build.add_argument(
+        "--from", dest="source", metavar="DIR", help="build from a folder of reference-topology meshes"
+    )
     build.add_argument("-o", "--output", metavar="FILE", help="also write the model to FILE (.npz)")
     build.set_defaults(run=_command_build_model)
 
     blend = commands.add_parser("blend", help="write the identity-embodied face at one threshold")
     blend.add_argument("--human", metavar="MESH", help="the human face (identity)")
     blend.add_argument("--artistic", metavar="MESH", help="the artistic face (style)")
-    blend.add_argument("--demo", action="store_true", help="use the embedded demo faces for what is not given")
-    blend.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
-    blend.add_argument("--mode", choices=MODES, default=DEFAULT_MODE,
-                       help=f"{DEFAULT_MODE} (default), ie (the paper's identity engineering), "
-                            "or the linear/transfer baselines")
-    blend.add_argument("--human-hue", type=float, default=0.0, metavar="W",
-                       help="move the hue toward the human's by W² (0 keeps the artistic hue)")
+    blend.add_argument(
+        "--demo", action="store_true", help="use the embedded demo faces for what is not given"
+    )
+    blend.add_argument(
+        "-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity"
+    )
+    blend.add_argument(
+        "--mode",
+        choices=MODES,
+        default=DEFAULT_MODE,
+        help=f"{DEFAULT_MODE} (default), ie (the paper's identity engineering), "
+        "or the linear/transfer baselines",
+    )
+    blend.add_argument(
+        "--human-hue",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="move the hue toward the human's by W² (0 keeps the artistic hue)",
+    )
     blend.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
-    blend.add_argument("--reference-topology", action="store_true",
-                       help="write the result in the reference topology, not on the artist's own mesh")
-    blend.add_argument("--units", choices=EXPORT_UNITS, default="m",
-                       help="units of a result in the reference topology (default m; own-mesh results keep the artist's)")
+    blend.add_argument(
+        "--reference-topology",
+        action="store_true",
+        help="write the result in the reference topology, not on the artist's own mesh",
+    )
+    blend.add_argument(
+        "--units",
+        choices=EXPORT_UNITS,
+        default="m",
+        help="units of a result in the reference topology (default m; own-mesh results keep the artist's)",
+    )
     blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     blend.set_defaults(run=_command_blend)
 
-    crowd = commands.add_parser("crowd", help="blend many humans into one artistic face: a crowd of characters")
-    crowd.add_argument("--artistic", metavar="MESH", help="the artistic face (default: the embedded demo cartoon)")
-    crowd.add_argument("--humans", required=True, metavar="DIR_OR_N",
-                       help="a folder of human meshes, or a number of held-out sampled humans")
-    crowd.add_argument("-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity")
-    crowd.add_argument("--mode", choices=CROWD_MODES, default=DEFAULT_MODE,
-                       help=f"{DEFAULT_MODE} (default) or ie (the paper's identity engineering)")
+    crowd = commands.add_parser(
+        "crowd", help="blend many humans into one artistic face: a crowd of characters"
+    )
+    crowd.add_argument(
+        "--artistic", metavar="MESH", help="the artistic face (default: the embedded demo cartoon)"
+    )
+    crowd.add_argument(
+        "--humans",
+        required=True,
+        metavar="DIR_OR_N",
+        help="a folder of human meshes, or a number of held-out sampled humans",
+    )
+    crowd.add_argument(
+        "-t", "--threshold", type=float, required=True, help="1 = pure style, 0 = most identity"
+    )
+    crowd.add_argument(
+        "--mode",
+        choices=CROWD_MODES,
+        default=DEFAULT_MODE,
+        help=f"{DEFAULT_MODE} (default) or ie (the paper's identity engineering)",
+    )
     crowd.add_argument("--workers", type=int, help="processes (default: every core)")
     crowd.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
-    crowd.add_argument("--reference-topology", action="store_true",
-                       help="write the characters in the reference topology, not on the artist's own mesh")
-    crowd.add_argument("--units", choices=EXPORT_UNITS, default="m",
-                       help="units of characters in the reference topology (default m; own-mesh ones keep the artist's)")
-    crowd.add_argument("-o", "--output", required=True, metavar="OUT/", type=Path,
-                       help="folder for the characters and contact-sheet.png (created if missing)")
+    crowd.add_argument(
+        "--reference-topology",
+        action="store_true",
+        help="write the characters in the reference topology, not on the artist's own mesh",
+    )
+    crowd.add_argument(
+        "--units",
+        choices=EXPORT_UNITS,
+        default="m",
+        help="units of characters in the reference topology (default m; own-mesh ones keep the artist's)",
+    )
+    crowd.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="OUT/",
+        type=Path,
+        help="folder for the characters and contact-sheet.png (created if missing)",
+    )
     crowd.set_defaults(run=_command_crowd)
 
     bench = commands.add_parser("bench", help="time the slider update, the model build and load")
     bench.add_argument("--json", action="store_true", help="print the report as JSON")
     bench.add_argument("--rounds", type=int, default=5, help="sweeps and jump rounds (default 5)")
     bench.add_argument(
-        "--build-faces", type=int, nargs="*", default=[100, DEFAULT_FACES], help="dataset sizes whose build is timed"
+        "--build-faces",
+        type=int,
+        nargs="*",
+        default=[100, DEFAULT_FACES],
+        help="dataset sizes whose build is timed",
     )
     bench.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
-    bench.add_argument("--window", action="store_true",
-                       help="time the window instead: slider event to rendered result, and opening (needs a display)")
+    bench.add_argument(
+        "--window",
+        action="store_true",
+        help="time the window instead: slider event to rendered result, and opening (needs a display)",
+    )
     bench.set_defaults(run=_command_bench)
 
     reg = commands.add_parser("register", help="register a face mesh of any topology to the reference")
     reg.add_argument("mesh", metavar="MESH")
-    reg.add_argument("--landmarks", metavar="FILE", help="landmark file (default: MESH's .landmarks.json sidecar)")
-    reg.add_argument("--units", choices=EXPORT_UNITS, default="m", help="units of the written face (default m)")
+    reg.add_argument(
+        "--landmarks", metavar="FILE", help="landmark file (default: MESH's .landmarks.json sidecar)"
+    )
+    reg.add_argument(
+        "--units", choices=EXPORT_UNITS, default="m", help="units of the written face (default m)"
+    )
     reg.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     reg.set_defaults(run=_command_register)
 
@@ -445,26 +589,63 @@ def build_parser() -> argparse.ArgumentParser:
     sheet.add_argument("--resolution", type=int, default=512, help="texture size of the sheet's skins")
     sheet.set_defaults(run=_command_dataset_sheet)
 
-    evaluation = commands.add_parser("evaluate", help="measure identity against style retention for every method")
-    evaluation.add_argument("--humans", type=int, default=DEFAULT_HUMANS, metavar="N",
-                            help=f"held-out humans (default {DEFAULT_HUMANS})")
-    evaluation.add_argument("--artistic", nargs="+", metavar="MESH",
-                            help="artistic faces (default: the demo cartoon, and the demo cartoon, goblin and alien meshes registered)")
-    evaluation.add_argument("-t", "--thresholds", type=float, nargs="+", default=list(DEFAULT_THRESHOLDS), metavar="T",
-                            help="the sweep of t (default: " + " ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS) + ")")
-    evaluation.add_argument("--texture-humans", type=int, default=DEFAULT_TEXTURE_HUMANS, metavar="K",
-                            help=f"humans whose texture retention is measured too (default {DEFAULT_TEXTURE_HUMANS})")
-    evaluation.add_argument("--questionnaires", type=int, default=DEFAULT_QUESTIONNAIRES, metavar="Q",
-                            help=f"questionnaires for the recognition rate's mean and spread (default {DEFAULT_QUESTIONNAIRES})")
+    evaluation = commands.add_parser(
+        "evaluate", help="measure identity against style retention for every method"
+    )
+    evaluation.add_argument(
+        "--humans",
+        type=int,
+        default=DEFAULT_HUMANS,
+        metavar="N",
+        help=f"held-out humans (default {DEFAULT_HUMANS})",
+    )
+    evaluation.add_argument(
+        "--artistic",
+        nargs="+",
+        metavar="MESH",
+        help="artistic faces (default: the demo cartoon, and the demo cartoon, goblin and alien meshes registered)",
+    )
+    evaluation.add_argument(
+        "-t",
+        "--thresholds",
+        type=float,
+        nargs="+",
+        default=list(DEFAULT_THRESHOLDS),
+        metavar="T",
+        help="the sweep of t (default: " + " ".join(f"{t:g}" for t in DEFAULT_THRESHOLDS) + ")",
+    )
+    evaluation.add_argument(
+        "--texture-humans",
+        type=int,
+        default=DEFAULT_TEXTURE_HUMANS,
+        metavar="K",
+        help=f"humans whose texture retention is measured too (default {DEFAULT_TEXTURE_HUMANS})",
+    )
+    evaluation.add_argument(
+        "--questionnaires",
+        type=int,
+        default=DEFAULT_QUESTIONNAIRES,
+        metavar="Q",
+        help=f"questionnaires for the recognition rate's mean and spread (default {DEFAULT_QUESTIONNAIRES})",
+    )
     evaluation.add_argument("--seed", type=int, default=0, help="seed of the questionnaires (default 0)")
     evaluation.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
-    evaluation.add_argument("--network", action="store_true",
-                            help="also judge with a second observer, a real face-recognition network (dlib's "
-                                 "ResNet on front-on renders, grey and textured): its recognition and its style "
-                                 "distance, and both observers at equal geometric and at equal network distance "
-                                 "(about 0.1 s per result; needs pip install \"embody[evaluate]\")")
-    evaluation.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
-                            help="report folder (evaluation.json, .csv, .png)")
+    evaluation.add_argument(
+        "--network",
+        action="store_true",
+        help="also judge with a second observer, a real face-recognition network (dlib's "
+        "ResNet on front-on renders, grey and textured): its recognition and its style "
+        "distance, and both observers at equal geometric and at equal network distance "
+        '(about 0.1 s per result; needs pip install "embody[evaluate]")',
+    )
+    evaluation.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="report folder (evaluation.json, .csv, .png)",
+    )
     evaluation.set_defaults(run=_command_evaluate)
 
     shot = commands.add_parser("screenshot", help="render the window to a PNG")
@@ -480,8 +661,11 @@ def build_parser() -> argparse.ArgumentParser:
     window.add_argument("--artistic", metavar="MESH")
     window.add_argument("-t", "--threshold", type=float, default=0.5)
     window.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
-    window.add_argument("--time-open", action="store_true",
-                        help="print the seconds from process start until every viewport has drawn, then quit")
+    window.add_argument(
+        "--time-open",
+        action="store_true",
+        help="print the seconds from process start until every viewport has drawn, then quit",
+    )
     window.set_defaults(run=_command_app)
     return parser
 
@@ -508,7 +692,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     given = list(sys.argv[1:] if argv is None else argv)
     # No command is the window's: ``embody --human face.obj`` is ``embody app --human face.obj``.
-    window = not given or (given[0].startswith("-") and given[0] not in ("-h", "--help"))
+    window = not given or (given[0].startswith("-") and given[0] not in ("-h", "--help", "--version"))
     args = parser.parse_args(["app", *given] if window else given)
     args.argv = given
     if args.run is not _command_app:
@@ -524,7 +708,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as error:  # the last guard: one line, not a traceback
         if os.environ.get("EMBODY_DEBUG"):
             traceback.print_exc()
-        print(f"embody: internal error: {type(error).__name__}: {error} (EMBODY_DEBUG=1 shows details)", file=sys.stderr)
+        print(
+            f"embody: internal error: {type(error).__name__}: {error} (EMBODY_DEBUG=1 shows details)",
+            file=sys.stderr,
+        )
         return EXIT_INTERNAL
 
 

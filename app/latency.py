@@ -16,6 +16,7 @@ import sys
 import time
 
 import numpy as np
+
 import facecore
 
 from .window import SLIDER_STEPS, EmbodyWindow  # isort: skip  (before Qt: see window.py)
@@ -30,8 +31,9 @@ def _stats(values) -> dict[str, float]:
     return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90))}
 
 
-def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10, preview: bool = False
-                 ) -> dict[str, dict[str, float]]:
+def drag_latency(
+    window: EmbodyWindow, steps: int = 60, step: int = 10, preview: bool = False
+) -> dict[str, dict[str, float]]:
     """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag.
 
     With ``preview`` the window shows the geometry only while the slider is held (its default);
@@ -92,7 +94,7 @@ def _seconds_since_process_start() -> float:
 def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, float]:
     """Median, p90 and worst seconds from process start to a shown, rendered window, over ``runs``
     processes of ``embody app --time-open`` (on the cached default model, or ``model_path``)."""
-    command = [sys.executable, "-m", "app.cli", "app", "--time-open"]
+    command = [sys.executable, "-m", "embody", "app", "--time-open"]
     if model_path:
         command += ["--model", str(model_path)]
     times = []
@@ -102,8 +104,13 @@ def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, floa
         if result.returncode != 0 or line is None:
             raise facecore.EmbodyError(f"the window did not open: {result.stderr.strip().splitlines()[-1:]}")
         times.append(float(line.split()[1]))
-    return {"median_s": float(np.median(times)), "p90_s": float(np.percentile(times, 90)),
-            "max_s": float(np.max(times)), "runs": runs, "seconds": times}
+    return {
+        "median_s": float(np.median(times)),
+        "p90_s": float(np.percentile(times, 90)),
+        "max_s": float(np.max(times)),
+        "runs": runs,
+        "seconds": times,
+    }
 
 
 def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: str | None = "goblin") -> dict:
@@ -129,9 +136,12 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
             while window.busy:
                 app.processEvents()
                 time.sleep(0.01)
-            report["own_mesh"] = {"name": own_mesh, "vertices": int(len(window.result_view.mesh.points)),
-                                  "rounds": [drag_latency(window) for _ in range(rounds)],
-                                  "preview_rounds": [drag_latency(window, preview=True) for _ in range(rounds)]}
+            report["own_mesh"] = {
+                "name": own_mesh,
+                "vertices": len(window.result_view.mesh.points),
+                "rounds": [drag_latency(window) for _ in range(rounds)],
+                "preview_rounds": [drag_latency(window, preview=True) for _ in range(rounds)],
+            }
     finally:
         window.close()
     report["open"] = open_seconds(model_path)
@@ -148,14 +158,18 @@ def format_window_report(report: dict) -> str:
             cells = "  ".join(f"{r[stage]['median_ms']:6.1f} / {r[stage]['p90_ms']:6.1f}" for r in rounds)
             lines.append(f"  {stage:7s} median / p90 ms per round: {cells}")
 
-    rows("slider event to rendered result, demo pair (reference topology, 1024² texture), full result",
-         report["rounds"])
+    rows(
+        "slider event to rendered result, demo pair (reference topology, 1024² texture), full result",
+        report["rounds"],
+    )
     rows("  same, geometry-only preview while the slider is held", report["preview_rounds"])
     if "own_mesh" in report:
         own = report["own_mesh"]
         rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices), full result", own["rounds"])
         rows("  same, geometry-only preview while the slider is held", own["preview_rounds"])
     opened = report["open"]
-    lines.append(f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "
-                 f"p90 {opened['p90_s']:.2f} s, max {opened['max_s']:.2f} s over {opened['runs']} runs")
+    lines.append(
+        f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "
+        f"p90 {opened['p90_s']:.2f} s, max {opened['max_s']:.2f} s over {opened['runs']} runs"
+    )
     return "\n".join(lines)

@@ -67,8 +67,9 @@ class LandmarkPicker(QtWidgets.QDialog):
         buttons = QtWidgets.QHBoxLayout()
         self.undo_button = self._button(buttons, "Undo last", QtGui.QKeySequence.StandardKey.Undo, self.undo)
         self.skip_button = self._button(buttons, "Skip", QtGui.QKeySequence("S"), self.skip)
-        self.suggest_button = self._button(buttons, "Use suggestion", QtGui.QKeySequence("Return"),
-                                           self.accept_suggestion)
+        self.suggest_button = self._button(
+            buttons, "Use suggestion", QtGui.QKeySequence("Return"), self.accept_suggestion
+        )
         buttons.addStretch(1)
         self.finish_button = self._button(buttons, "Finish", QtGui.QKeySequence("Ctrl+Return"), self.finish)
         self._button(buttons, "Cancel", QtGui.QKeySequence("Escape"), self.reject)
@@ -154,8 +155,11 @@ class LandmarkPicker(QtWidgets.QDialog):
             self.sidecar = write_landmarks(self.landmarks, sidecar_path(self.path))
         except OSError as error:
             QtWidgets.QMessageBox.warning(
-                self, "embody", f"{sidecar_path(self.path)}: cannot save the landmarks ({error.strerror or error}); "
-                "they are used for this session only")
+                self,
+                "embody",
+                f"{sidecar_path(self.path)}: cannot save the landmarks ({error.strerror or error}); "
+                "they are used for this session only",
+            )
         self.accept()
 
     def _refresh(self) -> None:
@@ -166,11 +170,15 @@ class LandmarkPicker(QtWidgets.QDialog):
         else:
             need = "" if count >= MIN_LANDMARKS else f"; at least {MIN_LANDMARKS} needed to finish"
             optional = "" if index in KEY_LANDMARKS else " (optional: Skip if unsure)"
-            text = (f"<b>Click the {landmark_name(index)}</b>{optional}<br>"
-                    f"landmark {index}, step {self._cursor + 1} of {len(GUIDED_ORDER)}; {count} placed{need}. "
-                    "Drag to rotate; Enter takes the yellow suggestion.")
+            text = (
+                f"<b>Click the {landmark_name(index)}</b>{optional}<br>"
+                f"landmark {index}, step {self._cursor + 1} of {len(GUIDED_ORDER)}; {count} placed{need}. "
+                "Drag to rotate; Enter takes the yellow suggestion."
+            )
         self.prompt.setText(text)
-        self.suggestion = None if index is None else suggest_landmark(index, self.landmarks, self.reference, self.mesh)
+        self.suggestion = (
+            None if index is None else suggest_landmark(index, self.landmarks, self.reference, self.mesh)
+        )
         self.finish_button.setEnabled(count >= MIN_LANDMARKS)
         self.undo_button.setEnabled(bool(self._history))
         self.skip_button.setEnabled(index is not None)
@@ -183,8 +191,13 @@ class LandmarkPicker(QtWidgets.QDialog):
         self._markers(self.reference_view, "current", current, CURRENT, reference_scale)
         placed = np.array([self.landmarks[i] for i in sorted(self.landmarks)]).reshape(-1, 3)
         self._markers(self.mesh_view, "placed", placed, PLACED, scale * 0.6)
-        self._markers(self.mesh_view, "suggested", None if self.suggestion is None else self.suggestion[None],
-                      SUGGESTED, scale)
+        self._markers(
+            self.mesh_view,
+            "suggested",
+            None if self.suggestion is None else self.suggestion[None],
+            SUGGESTED,
+            scale,
+        )
         for view in (self.reference_view, self.mesh_view):
             view.render()
 
@@ -193,8 +206,9 @@ class LandmarkPicker(QtWidgets.QDialog):
         if points is None or len(points) == 0:
             view.remove_actor(name)
             return
-        glyphs = pv.PolyData(np.asarray(points, np.float64)).glyph(geom=pv.Sphere(radius=radius), scale=False,
-                                                                   orient=False)
+        glyphs = pv.PolyData(np.asarray(points, np.float64)).glyph(
+            geom=pv.Sphere(radius=radius), scale=False, orient=False
+        )
         view.add_mesh(glyphs, color=color, name=name, pickable=False)
 
     def closeEvent(self, event) -> None:

@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-import app.render  # noqa: F401  (chooses VTK's EGL window before pyvista is imported)
 import facecore
 from facecore.errors import DependencyError, NonFiniteError, ObserverError, ParameterError
 from facecore.gradients import VertexNormals
 from facecore.texture import TEXTURE_SIZE, resize_texture
+
+from . import render as _egl_first  # noqa: F401  (chooses VTK's EGL window before pyvista is imported)
 
 INSTALL_HINT = 'pip install "embody[evaluate]"'
 MODEL_PACKAGE = "face_recognition_models"
@@ -70,8 +71,9 @@ def _model_folder() -> Path:
     folder = Path(next(iter(spec.submodule_search_locations))) / "models"
     missing = [name for name in (SHAPE_PREDICTOR, RECOGNITION_MODEL) if not (folder / name).is_file()]
     if missing:
-        raise DependencyError(f"{MODEL_PACKAGE} has no {', '.join(missing)} in {folder}: reinstall it "
-                              f"({INSTALL_HINT})")
+        raise DependencyError(
+            f"{MODEL_PACKAGE} has no {', '.join(missing)} in {folder}: reinstall it ({INSTALL_HINT})"
+        )
     return folder
 
 
@@ -139,14 +141,17 @@ class NetworkObserver:
         self.mesh.point_data.active_normals_name = "Normals"
         self.mesh.active_texture_coordinates = np.asarray(ref.uv, np.float64)
 
-        plotter = pv.Plotter(off_screen=True, window_size=(self.image_size, self.image_size), border=False,
-                             lighting="none")
+        plotter = pv.Plotter(
+            off_screen=True, window_size=(self.image_size, self.image_size), border=False, lighting="none"
+        )
         self.plotter = plotter
         try:
             plotter.disable_anti_aliasing()
             plotter.set_background(BACKGROUND)
             self._grey = plotter.add_mesh(self.mesh, color=GREY, name="grey", **MATERIAL)
-            self._texture_buffer, self._texture_image, self._texture_array, texture = _owned_texture(TEXTURE_SIZE)
+            self._texture_buffer, self._texture_image, self._texture_array, texture = _owned_texture(
+                TEXTURE_SIZE
+            )
             self._textured = plotter.add_mesh(self.mesh, texture=texture, name="textured", **MATERIAL)
             for actor in (self._grey, self._textured):
                 actor.prop.interpolation = "gouraud"  # with our own normals, written in place
@@ -159,12 +164,22 @@ class NetworkObserver:
             plotter.camera.view_angle = VIEW_ANGLE
             plotter.camera.clipping_range = (CAMERA_DISTANCE / 2, CAMERA_DISTANCE * 1.5)
             direction = np.asarray(LIGHT_DIRECTION, np.float64)
-            light = pv.Light(position=tuple(centre + CAMERA_DISTANCE * direction / np.linalg.norm(direction)),
-                             focal_point=tuple(centre), light_type="scene light", intensity=1.0)
+            light = pv.Light(
+                position=tuple(centre + CAMERA_DISTANCE * direction / np.linalg.norm(direction)),
+                focal_point=tuple(centre),
+                light_type="scene light",
+                intensity=1.0,
+            )
             plotter.add_light(light)
             self._projection = np.array(
-                [[plotter.camera.GetCompositeProjectionTransformMatrix(1.0, -1.0, 1.0).GetElement(i, j)
-                  for j in range(4)] for i in range(4)])
+                [
+                    [
+                        plotter.camera.GetCompositeProjectionTransformMatrix(1.0, -1.0, 1.0).GetElement(i, j)
+                        for j in range(4)
+                    ]
+                    for i in range(4)
+                ]
+            )
             plotter.screenshot(return_img=True)  # the first render sets the window up
         except BaseException:
             plotter.close()
@@ -186,8 +201,10 @@ class NetworkObserver:
     def _check(self, vertices: np.ndarray) -> np.ndarray:
         vertices = np.asarray(vertices, np.float64)
         if vertices.shape != (self.reference.n_vertices, 3):
-            raise ParameterError(f"the network observer sees reference-topology faces, vertices "
-                                 f"({self.reference.n_vertices}, 3); got {vertices.shape}")
+            raise ParameterError(
+                f"the network observer sees reference-topology faces, vertices "
+                f"({self.reference.n_vertices}, 3); got {vertices.shape}"
+            )
         if not np.isfinite(vertices).all():
             raise NonFiniteError("a face shown to the network observer has non-finite coordinates")
         return vertices
@@ -235,8 +252,14 @@ class NetworkObserver:
         eyes = [points[list(eye)].mean(axis=0) for eye in EYES]
         scale = float(np.linalg.norm(eyes[1] - eyes[0]))
         middle = (eyes[0] + eyes[1]) / 2
-        box = np.array([middle[0] + DETECTOR_BOX["left"] * scale, middle[1] + DETECTOR_BOX["top"] * scale,
-                        middle[0] + DETECTOR_BOX["right"] * scale, middle[1] + DETECTOR_BOX["bottom"] * scale])
+        box = np.array(
+            [
+                middle[0] + DETECTOR_BOX["left"] * scale,
+                middle[1] + DETECTOR_BOX["top"] * scale,
+                middle[0] + DETECTOR_BOX["right"] * scale,
+                middle[1] + DETECTOR_BOX["bottom"] * scale,
+            ]
+        )
         return box, points
 
     def look(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> dict:
@@ -258,24 +281,38 @@ class NetworkObserver:
         size = self.image_size
         box, landmarks = self.face_box(vertices)
         if not (np.all(landmarks >= 0) and np.all(landmarks <= size - 1)):
-            raise ObserverError(f"the face's landmarks fall outside the network observer's {size}² render "
-                                f"(x {landmarks[:, 0].min():.0f} to {landmarks[:, 0].max():.0f}, "
-                                f"y {landmarks[:, 1].min():.0f} to {landmarks[:, 1].max():.0f}): is it in the "
-                                "canonical frame (cm, Y up, facing +Z)?")
+            raise ObserverError(
+                f"the face's landmarks fall outside the network observer's {size}² render "
+                f"(x {landmarks[:, 0].min():.0f} to {landmarks[:, 0].max():.0f}, "
+                f"y {landmarks[:, 1].min():.0f} to {landmarks[:, 1].max():.0f}): is it in the "
+                "canonical frame (cm, Y up, facing +Z)?"
+            )
         if not box[2] - box[0] >= 8:
-            raise ObserverError(f"the face's eyes are {box[2] - box[0]:.1f} pixels apart in the network "
-                                "observer's render: too small to see")
-        rectangle = dlib.rectangle(*(int(round(v)) for v in box))
+            raise ObserverError(
+                f"the face's eyes are {box[2] - box[0]:.1f} pixels apart in the network "
+                "observer's render: too small to see"
+            )
+        rectangle = dlib.rectangle(*(round(v) for v in box))
         shape = self._predictor(image, rectangle)
         points = np.array([[shape.part(i).x, shape.part(i).y] for i in range(shape.num_parts)], np.float64)
         if not (np.all(points >= 0) and np.all(points <= size - 1)):
-            raise ObserverError("the shape predictor put the eyes or nose outside the network observer's render")
+            raise ObserverError(
+                "the shape predictor put the eyes or nose outside the network observer's render"
+            )
         chip = np.asarray(dlib.get_face_chip(image, shape, size=CHIP_SIZE, padding=CHIP_PADDING))
         descriptor = np.array(self._network.compute_face_descriptor(chip), np.float64)
         interocular = np.linalg.norm(np.subtract(*[landmarks[list(eye)].mean(axis=0) for eye in EYES]))
-        fit = float(np.linalg.norm(points - landmarks[list(FIVE_POINT_LANDMARKS)], axis=1).mean() / interocular)
-        return {"box": box, "landmarks": landmarks, "points": points, "chip": chip, "fit": fit,
-                "descriptor": descriptor}
+        fit = float(
+            np.linalg.norm(points - landmarks[list(FIVE_POINT_LANDMARKS)], axis=1).mean() / interocular
+        )
+        return {
+            "box": box,
+            "landmarks": landmarks,
+            "points": points,
+            "chip": chip,
+            "fit": fit,
+            "descriptor": descriptor,
+        }
 
     def descriptor(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> np.ndarray:
         """The 128-d descriptor (128,) float64 of one face (grey, or with its texture)."""
@@ -314,22 +351,23 @@ class NetworkObserver:
         fit = np.asarray(self.fit)
         return {
             "network": "dlib face_recognition_model_v1 (dlib_face_recognition_resnet_model_v1.dat), "
-                       "128-d descriptors; the pick is the nearest (Euclidean) descriptor, ties at random",
+            "128-d descriptors; the pick is the nearest (Euclidean) descriptor, ties at random",
             "dlib": dlib.__version__,
             "alignment": f"{SHAPE_PREDICTOR} in the rectangle of the projected landmarks "
-                         f"(no detector), dlib.get_face_chip size {CHIP_SIZE}, padding {CHIP_PADDING}",
+            f"(no detector), dlib.get_face_chip size {CHIP_SIZE}, padding {CHIP_PADDING}",
             "render": {
                 "image_size": self.image_size,
                 "camera": f"perspective, {VIEW_ANGLE:g} degree view, {CAMERA_DISTANCE:g} cm in front of the "
-                          "reference landmarks' centroid along +Z, Y up; the same for every face",
+                "reference landmarks' centroid along +Z, Y up; the same for every face",
                 "light": f"one directional light from {list(LIGHT_DIRECTION)}",
                 "material": {"grey": list(GREY), **MATERIAL},
                 "background": list(BACKGROUND),
                 "anti_aliasing": False,
             },
             "detector_box": DETECTOR_BOX,
-            "five_point_fit": None if not len(fit) else {
-                "unit": "inter-ocular distance", "median": float(np.median(fit)), "max": float(fit.max())},
+            "five_point_fit": None
+            if not len(fit)
+            else {"unit": "inter-ocular distance", "median": float(np.median(fit)), "max": float(fit.max())},
             "seconds_per_face": self.seconds_per_face(),
             "faces_described": self.timings["faces"],
         }

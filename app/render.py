@@ -17,7 +17,7 @@ import numpy as np
 if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
-import pyvista as pv  # noqa: E402  (after the render window choice above)
+import pyvista as pv
 from PIL import Image, ImageDraw
 
 import facecore
@@ -44,9 +44,13 @@ def add_face(plotter: pv.Plotter, face: facecore.Face, name: str = "face"):
     """Add a face with its texture, vertex colours or the flat default skin; returns the actor."""
     mesh = face_polydata(face)
     if face.texture is not None and face.uv is not None:
-        return plotter.add_mesh(mesh, texture=pv.Texture(face.texture), smooth_shading=True, specular=0.1, name=name)
+        return plotter.add_mesh(
+            mesh, texture=pv.Texture(face.texture), smooth_shading=True, specular=0.1, name=name
+        )
     if face.vertex_colors is not None:
-        return plotter.add_mesh(mesh, scalars="colors", rgb=True, smooth_shading=True, specular=0.1, name=name)
+        return plotter.add_mesh(
+            mesh, scalars="colors", rgb=True, smooth_shading=True, specular=0.1, name=name
+        )
     color = tuple(int(c) for c in facecore.texture.FLAT_SKIN)
     return plotter.add_mesh(mesh, color=color, smooth_shading=True, specular=0.1, name=name)
 
@@ -54,8 +58,9 @@ def add_face(plotter: pv.Plotter, face: facecore.Face, name: str = "face"):
 def render_sheet(faces: list[facecore.Face], titles: list[str], columns: int = 4, tile=TILE) -> np.ndarray:
     """Render faces front-on, one per tile, into an (H, W, 3) uint8 contact sheet."""
     rows = -(-len(faces) // columns)
-    plotter = pv.Plotter(off_screen=True, shape=(rows, columns), window_size=(tile[0] * columns, tile[1] * rows),
-                         border=False)
+    plotter = pv.Plotter(
+        off_screen=True, shape=(rows, columns), window_size=(tile[0] * columns, tile[1] * rows), border=False
+    )
     try:
         for index, face in enumerate(faces):
             plotter.subplot(index // columns, index % columns)
@@ -73,7 +78,9 @@ def _draw_titles(image: np.ndarray, titles: list[str], columns: int, tile) -> np
     sheet = Image.fromarray(image)
     draw = ImageDraw.Draw(sheet)
     for index, title in enumerate(titles):
-        draw.text(((index % columns) * tile[0] + 8, (index // columns) * tile[1] + 6), title, fill=TITLE_COLOUR)
+        draw.text(
+            ((index % columns) * tile[0] + 8, (index // columns) * tile[1] + 6), title, fill=TITLE_COLOUR
+        )
     return np.asarray(sheet)
 
 

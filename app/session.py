@@ -59,7 +59,9 @@ def _face_entry(source: FaceSource | None, folder: Path):
         relative = str(absolute)
     entry = {"path": relative, "absolute": str(absolute)}
     if source.landmarks is not None:
-        entry["landmarks"] = {"ibug68": {str(k): [float(c) for c in v] for k, v in sorted(source.landmarks.items())}}
+        entry["landmarks"] = {
+            "ibug68": {str(k): [float(c) for c in v] for k, v in sorted(source.landmarks.items())}
+        }
     return entry
 
 

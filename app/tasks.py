@@ -7,7 +7,8 @@ how a registration stops between stages without the core knowing about threads.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from PySide6 import QtCore
 

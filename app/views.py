@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pyvista as pv
-from pyvistaqt import QtInteractor
 from PySide6 import QtCore, QtWidgets
+from pyvistaqt import QtInteractor
 from vtkmodules.util.numpy_support import numpy_to_vtk
 from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkRenderingCore import vtkCellPicker, vtkCoordinate, vtkTexture
@@ -41,7 +41,7 @@ def dropped_mesh_path(mime: QtCore.QMimeData) -> str | None:
     return None
 
 
-def titled(view: "FaceView", parent) -> QtWidgets.QWidget:
+def titled(view: FaceView, parent) -> QtWidgets.QWidget:
     """The view under a Qt label with its title (VTK text in the scene cost 2.5 ms per render)."""
     box = QtWidgets.QWidget(parent)
     layout = QtWidgets.QVBoxLayout(box)
@@ -104,7 +104,9 @@ class FaceView(QtInteractor):
         self.texture_buffer = None
         if face.texture is not None and face.uv is not None:
             self.mesh.active_texture_coordinates = np.asarray(face.uv, np.float64)
-            actor = self.add_mesh(self.mesh, texture=self._owned_texture(face.texture), specular=0.1, name="face")
+            actor = self.add_mesh(
+                self.mesh, texture=self._owned_texture(face.texture), specular=0.1, name="face"
+            )
         elif face.vertex_colors is not None:
             self.mesh.point_data["colors"] = np.asarray(face.vertex_colors, np.uint8)[:, :3]
             actor = self.add_mesh(self.mesh, scalars="colors", rgb=True, specular=0.1, name="face")

@@ -69,7 +69,7 @@ def _prepared_face(face: facecore.Face, path, model, landmarks, progress):
 class _ValueCommand(QtGui.QUndoCommand):
     """An undoable change of one control (the threshold slider, the mode, the human hue)."""
 
-    def __init__(self, window: "EmbodyWindow", control: str, old, new, text: str):
+    def __init__(self, window: EmbodyWindow, control: str, old, new, text: str):
         super().__init__(text)
         self.window, self.control, self.old, self.new = window, control, old, new
 
@@ -95,7 +95,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         The files the given faces came from (``None``: embedded demo faces), for sessions.
     """
 
-    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None, sources=None):
+    def __init__(
+        self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None, sources=None
+    ):
         super().__init__()
         self.setWindowTitle("embody")
         self.resize(1500, 680)
@@ -145,7 +147,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self._settle.timeout.connect(self._finish_texture)
         self.slider.valueChanged.connect(self._on_slider)
         self.slider.sliderReleased.connect(self._on_release)
-        self.slider.setValue(int(round(threshold * SLIDER_STEPS)))
+        self.slider.setValue(round(threshold * SLIDER_STEPS))
         self.mode_box.currentIndexChanged.connect(self._on_mode)
         self.hue_slider.valueChanged.connect(self._on_hue)
         self.hue_slider.sliderReleased.connect(lambda: self._commit("human_hue", self.human_hue))
@@ -168,7 +170,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.mode_box = QtWidgets.QComboBox(parent)
         for mode, label in MODE_LABELS.items():
             self.mode_box.addItem(label, mode)
-        self.mode_box.setToolTip("the imprint (the default), the paper's identity engineering, or its baselines to compare with")
+        self.mode_box.setToolTip(
+            "the imprint (the default), the paper's identity engineering, or its baselines to compare with"
+        )
         controls.addWidget(self.mode_box)
         self.hue_slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal, parent)
         self.hue_slider.setRange(0, HUE_STEPS)
@@ -194,16 +198,23 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         toolbar.setObjectName("file toolbar")
         self.open_actions = [
             self._action("Open &human face…", lambda: self.open_face("human"), "Ctrl+O", menu, toolbar),
-            self._action("Open &artistic face…", lambda: self.open_face("artistic"), "Ctrl+Shift+O", menu, toolbar),
+            self._action(
+                "Open &artistic face…", lambda: self.open_face("artistic"), "Ctrl+Shift+O", menu, toolbar
+            ),
         ]
         self.recent_menu = menu.addMenu("Open &recent")
         demo_menu = menu.addMenu("&Demo faces")
         for name in facecore.demo.DEMO_MESHES:
             role = "human" if name == "human" else "artistic"
-            self.open_actions.append(self._action(
-                f"{name} ({role}, own topology)",
-                lambda name=name, role=role: self.open_face(role, str(facecore.demo.demo_mesh_path(name))),
-                menu=demo_menu))
+            self.open_actions.append(
+                self._action(
+                    f"{name} ({role}, own topology)",
+                    lambda name=name, role=role: self.open_face(
+                        role, str(facecore.demo.demo_mesh_path(name))
+                    ),
+                    menu=demo_menu,
+                )
+            )
         menu.addSeparator()
         self.open_actions.append(self._action("Open &session…", self.open_session, "Ctrl+Shift+L", menu))
         self._action("&Save session…", self.save_session, QtGui.QKeySequence.StandardKey.Save, menu)
@@ -339,18 +350,20 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         try:
             self._committed[control] = value
             if control == "threshold":
-                self.slider.setValue(int(round(value * SLIDER_STEPS)))
+                self.slider.setValue(round(value * SLIDER_STEPS))
             elif control == "mode":
                 self.mode_box.setCurrentIndex(list(MODE_LABELS).index(value))
             else:
-                self.hue_slider.setValue(int(round(value * HUE_STEPS)))
+                self.hue_slider.setValue(round(value * HUE_STEPS))
         finally:
             self._restoring = False
 
     def _on_mode(self, index: int) -> None:
         mode = self.mode_box.itemData(index)
         try:
-            blend = facecore.IdentityBlend(self.model, self.human, self.artistic, mode=mode, human_hue=self.human_hue)
+            blend = facecore.IdentityBlend(
+                self.model, self.human, self.artistic, mode=mode, human_hue=self.human_hue
+            )
         except Exception as error:
             self._error(error)
             return
@@ -375,8 +388,10 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         message = self.blend.describe(t)
         if self.last_update:
             update = self.last_update
-            message += (f"   |   core {update['core'] * 1e3:.1f} ms, "
-                        f"render {(update['upload'] + update['render']) * 1e3:.1f} ms")
+            message += (
+                f"   |   core {update['core'] * 1e3:.1f} ms, "
+                f"render {(update['upload'] + update['render']) * 1e3:.1f} ms"
+            )
         self.statusBar().showMessage(message)
 
     # --- loading faces ----------------------------------------------------------------------
@@ -401,7 +416,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             self.statusBar().showMessage("still loading the last face; wait or cancel it first")
             return False
         if path is None:
-            path, _ = QtWidgets.QFileDialog.getOpenFileName(self, f"Open {role} face", self._last_folder(), MESH_FILTER)
+            path, _ = QtWidgets.QFileDialog.getOpenFileName(
+                self, f"Open {role} face", self._last_folder(), MESH_FILTER
+            )
             if not path:
                 return False
         try:
@@ -434,8 +451,11 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
     def _load(self, faces: dict, settings: dict | None = None) -> None:
         """Prepare the faces in ``faces`` (role → (Face, path, landmarks)) and the blend off the GUI thread."""
-        model, mode, hue = self.model, (settings or {}).get("mode", self.mode), (settings or {}).get(
-            "human_hue", self.human_hue)
+        model, mode, hue = (
+            self.model,
+            (settings or {}).get("mode", self.mode),
+            (settings or {}).get("human_hue", self.human_hue),
+        )
         current = {"human": self.human, "artistic": self.artistic}
 
         def job(progress):
@@ -443,17 +463,21 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             for number, (role, (face, path, landmarks)) in enumerate(faces.items()):
                 share = 1.0 / len(faces)
 
-                def staged(fraction, message, number=number, role=role):
+                def staged(fraction, message, number=number, role=role, share=share):
                     progress((number + fraction) * share * 0.9, f"{role} face: {message}")
 
                 progress(number * share * 0.9, f"{role} face: preparing")
                 prepared[role] = _prepared_face(face, path, model, landmarks, staged)
             progress(0.92, "preparing the blend")
-            blend = facecore.IdentityBlend(model, prepared["human"], prepared["artistic"], mode=mode, human_hue=hue)
+            blend = facecore.IdentityBlend(
+                model, prepared["human"], prepared["artistic"], mode=mode, human_hue=hue
+            )
             return prepared, blend
 
-        sources = {role: None if path is None else FaceSource(path, landmarks)
-                   for role, (_, path, landmarks) in faces.items()}
+        sources = {
+            role: None if path is None else FaceSource(path, landmarks)
+            for role, (_, path, landmarks) in faces.items()
+        }
         self.task = BackgroundTask(job, self)
         self.progress_dialog = dialog = QtWidgets.QProgressDialog("Loading…", "Cancel", 0, 1000, self)
         dialog.setWindowTitle("embody")
@@ -499,7 +523,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             for role, source in sources.items():
                 if source is not None:
                     self._remember(role, source.path)
-            names = ", ".join(f"{role} {source.path.name if source else 'demo face'}" for role, source in sources.items())
+            names = ", ".join(
+                f"{role} {source.path.name if source else 'demo face'}" for role, source in sources.items()
+            )
             self.statusBar().showMessage(f"loaded {names}", 5000)
         except Exception as error:
             self._error(error)
@@ -509,8 +535,8 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.mode, self.human_hue = settings["mode"], settings["human_hue"]
         blockers = [QtCore.QSignalBlocker(w) for w in (self.mode_box, self.hue_slider, self.slider)]
         self.mode_box.setCurrentIndex(list(MODE_LABELS).index(self.mode))
-        self.hue_slider.setValue(int(round(self.human_hue * HUE_STEPS)))
-        self.slider.setValue(int(round(settings["threshold"] * SLIDER_STEPS)))
+        self.hue_slider.setValue(round(self.human_hue * HUE_STEPS))
+        self.slider.setValue(round(settings["threshold"] * SLIDER_STEPS))
         del blockers
         self._committed = {"threshold": self.threshold, "mode": self.mode, "human_hue": self.human_hue}
         self._pending = None
@@ -559,19 +585,25 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         for role, path in entries:
             action = self.recent_menu.addAction(f"{Path(path).name}  ({role})")
             action.setToolTip(path)
-            action.triggered.connect(lambda *_, role=role, path=path: self._guarded(lambda: self.open_face(role, path)))
+            action.triggered.connect(
+                lambda *_, role=role, path=path: self._guarded(lambda: self.open_face(role, path))
+            )
         self.recent_menu.setEnabled(bool(entries))
 
     # --- sessions and export ----------------------------------------------------------------
 
     def session(self) -> Session:
         """The window's state as a Session (faces, landmarks, slider, mode, hue)."""
-        return Session(self.sources["human"], self.sources["artistic"], self.threshold, self.mode, self.human_hue)
+        return Session(
+            self.sources["human"], self.sources["artistic"], self.threshold, self.mode, self.human_hue
+        )
 
     def save_session(self, path: str | None = None) -> Path | None:
         """Write the session to ``path`` (from a dialog when not given)."""
         if path is None:
-            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save session", "session.embody.json", SESSION_FILTER)
+            path, _ = QtWidgets.QFileDialog.getSaveFileName(
+                self, "Save session", "session.embody.json", SESSION_FILTER
+            )
             if not path:
                 return None
         try:
@@ -587,15 +619,19 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         if self.busy:
             return False
         if path is None:
-            path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open session", self._last_folder(), SESSION_FILTER)
+            path, _ = QtWidgets.QFileDialog.getOpenFileName(
+                self, "Open session", self._last_folder(), SESSION_FILTER
+            )
             if not path:
                 return False
         try:
             session = read_session(path)
             demo_human, demo_artistic = facecore.demo_faces()
             faces = {}
-            for role, source, demo in (("human", session.human, demo_human),
-                                       ("artistic", session.artistic, demo_artistic)):
+            for role, source, demo in (
+                ("human", session.human, demo_human),
+                ("artistic", session.artistic, demo_artistic),
+            ):
                 if source is None:
                     faces[role] = (demo, None, None)
                     continue
@@ -607,13 +643,17 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         except Exception as error:
             self._error(error)
             return False
-        self._load(faces, {"mode": session.mode, "human_hue": session.human_hue, "threshold": session.threshold})
+        self._load(
+            faces, {"mode": session.mode, "human_hue": session.human_hue, "threshold": session.threshold}
+        )
         return True
 
     def export_result(self, path: str | None = None) -> list[Path] | None:
         """Write the result at the current threshold (on the artist's own mesh where it has one)."""
         if path is None:
-            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export result", "character.obj", "OBJ (*.obj)")
+            path, _ = QtWidgets.QFileDialog.getSaveFileName(
+                self, "Export result", "character.obj", "OBJ (*.obj)"
+            )
             if not path:
                 return None
         try:
@@ -676,8 +716,12 @@ def _grab(window: QtWidgets.QWidget) -> np.ndarray:
     return pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
 
 
-def open_window(human: str | None = None, artistic: str | None = None, threshold: float = 0.5,
-                model_path: str | None = None) -> EmbodyWindow:
+def open_window(
+    human: str | None = None,
+    artistic: str | None = None,
+    threshold: float = 0.5,
+    model_path: str | None = None,
+) -> EmbodyWindow:
     """Show the window on the given mesh files (the demo faces for what is not given), with the
     model from ``model_path`` or the cached default (built behind a progress dialog the first time)."""
     facecore.blend.check_threshold(threshold)
@@ -694,10 +738,15 @@ def run_until_closed() -> int:
     return QtWidgets.QApplication.instance().exec()
 
 
-def screenshot(path, human: str | None = None, artistic: str | None = None, threshold: float = 0.5,
-               model_path: str | None = None) -> Path:
+def screenshot(
+    path,
+    human: str | None = None,
+    artistic: str | None = None,
+    threshold: float = 0.5,
+    model_path: str | None = None,
+) -> Path:
     """Open the window on an X display, render it and save it as a PNG (atomically)."""
-    from app.render import save_png
+    from .render import save_png
 
     facecore.blend.check_threshold(threshold)
     facecore.meshio.check_output_path(Path(path).with_suffix(".obj"))

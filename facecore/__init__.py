@@ -10,6 +10,8 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 >>> facecore.save_obj(result, "character.obj")
 """
 
+__version__ = "0.2.0"
+
 from . import jit  # noqa: F401  (numba's configuration, before any kernel runs)  isort: skip
 from .blend import DEFAULT_MODE, MODES, IdentityBlend, Selection
 from .demo import demo_faces

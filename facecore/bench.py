@@ -28,7 +28,11 @@ JUMPS = 200
 
 def _summary(seconds) -> dict:
     values = np.asarray(seconds) * 1e3
-    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)), "n": len(values)}
+    return {
+        "median_ms": float(np.median(values)),
+        "p90_ms": float(np.percentile(values, 90)),
+        "n": len(values),
+    }
 
 
 class PlainBlend:
@@ -38,7 +42,9 @@ class PlainBlend:
         model = blend.model
         self.blend = blend
         self.bases = {name: model.spaces[name].basis.astype(np.float64) for name in GEOMETRY_SPACES}
-        self.deltas = {name: blend.coefficients[name][0] - blend.coefficients[name][1] for name in GEOMETRY_SPACES}
+        self.deltas = {
+            name: blend.coefficients[name][0] - blend.coefficients[name][1] for name in GEOMETRY_SPACES
+        }
         sizes = [len(blend.coefficients[name][0]) for name in blend.spaces]
         self.scores = np.split(blend.scores, np.cumsum(sizes)[:-1])
         operator = gradient_operator(model.average, model.reference.faces)
@@ -195,7 +201,8 @@ def run_benchmark(
     }
     if default_full:
         report["ratios"]["default_over_ie_full"] = (
-            report["default_mode"]["full_update_sweep"]["median_ms"] / report["full_update"]["sweep"]["median_ms"]
+            report["default_mode"]["full_update_sweep"]["median_ms"]
+            / report["full_update"]["sweep"]["median_ms"]
         )
 
     say("cache load")
@@ -249,11 +256,18 @@ def format_report(report: dict) -> str:
         ),
         f"default mode ({report['default_mode']['mode']}), same rounds:",
         row("geometry, slider sweep", report["default_mode"]["sweep"]),
-        *([row("geometry + texture, slider sweep", report["default_mode"]["full_update_sweep"])]
-          if "full_update_sweep" in report["default_mode"] else []),
+        *(
+            [row("geometry + texture, slider sweep", report["default_mode"]["full_update_sweep"])]
+            if "full_update_sweep" in report["default_mode"]
+            else []
+        ),
         f"  {report['default_mode']['mode']} / identity engineering: geometry "
         f"{report['ratios']['default_over_ie_sweep']:.2f}x"
-        + (f", full {report['ratios']['default_over_ie_full']:.2f}x" if "default_over_ie_full" in report["ratios"] else ""),
+        + (
+            f", full {report['ratios']['default_over_ie_full']:.2f}x"
+            if "default_over_ie_full" in report["ratios"]
+            else ""
+        ),
         f"model: geometry {report['model']['memory_mb']:.0f} MB + texture {report['model']['texture_memory_mb']:.0f} MB"
         " in memory",
         row("cache load", report["model"]["cache_load"]),

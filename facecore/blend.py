@@ -53,8 +53,12 @@ IMPRINT_REACH = 0.2
 """Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
 INNER_FACE_LANDMARKS = slice(17, 68)
 """iBUG-68 brows, nose, eyes and mouth (the jaw line, 0–16, is the outline)."""
-MODE_LABELS = {"imprint": "imprint", "ie": "identity engineering", "linear": "linear interpolation",
-               "transfer": "deformation transfer"}
+MODE_LABELS = {
+    "imprint": "imprint",
+    "ie": "identity engineering",
+    "linear": "linear interpolation",
+    "transfer": "deformation transfer",
+}
 CHECKPOINT_SPACING = 12
 STAGES = ("selection", "pca", "rotations", "rhs", "solve", "texture")
 TEXTURE_SPACE = "tex"
@@ -141,7 +145,9 @@ class ImprintStyle:
         self.span_stretch = span["S"].reshape(n, 6)
         self.gains = imprint_gains(model.reference, model.average)
         self.gradients = features.gradients()
-        humanised = GeometryFeatures(features.log_rotation - self.span_rotation, features.stretch - self.span_stretch)
+        humanised = GeometryFeatures(
+            features.log_rotation - self.span_rotation, features.stretch - self.span_stretch
+        )
         self.base_change = HUMANISE_SHARE * (humanised.gradients() - self.gradients)
 
 
@@ -168,8 +174,16 @@ class Imprint:
     def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
         """The result's gradients (T, 3, 3) at t, written into ``out``."""
         style = self.style
-        return imprint_gradients(t, self.rotation, self.stretch, style.gains, style.gradients, style.base_change,
-                                 self.full_both, out)
+        return imprint_gradients(
+            t,
+            self.rotation,
+            self.stretch,
+            style.gains,
+            style.gradients,
+            style.base_change,
+            self.full_both,
+            out,
+        )
 
 
 def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:
@@ -225,7 +239,9 @@ class IdentityBlend:
         Seconds spent in each stage (``STAGES``) by the last update.
     """
 
-    def __init__(self, model: FaceModel, human, artistic, *, mode: str = DEFAULT_MODE, human_hue: float = 0.0):
+    def __init__(
+        self, model: FaceModel, human, artistic, *, mode: str = DEFAULT_MODE, human_hue: float = 0.0
+    ):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         self.own_mesh = None
@@ -246,7 +262,9 @@ class IdentityBlend:
         self.timings = dict.fromkeys(STAGES, 0.0)
         self._gradients = np.empty((model.reference.n_faces, 3, 3))
         self._prepare_texture(check_amount(human_hue))
-        self.spaces = GEOMETRY_SPACES + ((TEXTURE_SPACE,) if self.artistic_texture and self.human_texture else ())
+        self.spaces = GEOMETRY_SPACES + (
+            (TEXTURE_SPACE,) if self.artistic_texture and self.human_texture else ()
+        )
         if mode == "ie":
             self._prepare_identity_engineering()
         else:
@@ -376,7 +394,8 @@ class IdentityBlend:
         if self.mode == "ie":
             selection = self.selection(t)
             return "transferred: " + ", ".join(
-                f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items())
+                f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items()
+            )
         if self.mode == "imprint":
             gains = self._imprint_style.gains
             inner, outline = min(1.0, (1.0 - t) * gains.max()), (1.0 - t) * gains.min()
@@ -439,7 +458,9 @@ class IdentityBlend:
             )
             return features.gradients()
         identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
-        scaled = GeometryFeatures((1 - t) * human.log_rotation, identity + (1 - t) * (human.stretch - identity))
+        scaled = GeometryFeatures(
+            (1 - t) * human.log_rotation, identity + (1 - t) * (human.stretch - identity)
+        )
         return scaled.gradients() @ artistic.gradients()
 
     def vertices_at(self, t: float) -> np.ndarray:
@@ -483,7 +504,12 @@ class IdentityBlend:
         self._scatter_change(change)
         artistic = self.artistic_texture
         synthesise_rgb(
-            artistic.saturation, artistic.value, self._delta[0], self._delta[1], self._hue_coefficients, self.texture_image
+            artistic.saturation,
+            artistic.value,
+            self._delta[0],
+            self._delta[1],
+            self._hue_coefficients,
+            self.texture_image,
         )
         self.timings["texture"] = time.perf_counter() - started
         return self.texture_image
@@ -535,14 +561,25 @@ class IdentityBlend:
             own_mesh = self.own_mesh is not None
         if own_mesh:
             if self.own_mesh is None:
-                raise ParameterError("the artistic face has no mesh of its own (it is in the reference topology)")
+                raise ParameterError(
+                    "the artistic face has no mesh of its own (it is in the reference topology)"
+                )
             source = self.own_mesh.mesh
-            return Face(self.own_vertices_at(t), source.faces, source.uv, self.own_texture_at(t), source.vertex_colors,
-                        name=f"{self.human.name} into {source.name} at t={t:g}", normals=source.normals)
+            return Face(
+                self.own_vertices_at(t),
+                source.faces,
+                source.uv,
+                self.own_texture_at(t),
+                source.vertex_colors,
+                name=f"{self.human.name} into {source.name} at t={t:g}",
+                normals=source.normals,
+            )
         vertices = self.vertices_at(t)
         texture = self.texture_at(t)
         name = f"{self.human.name} into {self.artistic.name} at t={t:g}"
         if TEXTURE_SPACE in self.spaces:
-            return Face(vertices, self.model.reference.faces, self.model.reference.uv, texture.copy(), name=name)
+            return Face(
+                vertices, self.model.reference.faces, self.model.reference.uv, texture.copy(), name=name
+            )
         uv = self.artistic.uv if self.artistic.uv is not None else self.model.reference.uv
         return Face(vertices, self.model.reference.faces, uv, texture, self.artistic.vertex_colors, name=name)

@@ -22,25 +22,39 @@ import shutil
 import signal
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from .blend import DEFAULT_MODE, Imprint, ImprintStyle, check_threshold, imprint_texture_change, normalised_scores
+from .blend import (
+    DEFAULT_MODE,
+    Imprint,
+    ImprintStyle,
+    check_threshold,
+    imprint_texture_change,
+    normalised_scores,
+)
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError
+from .frames import export_scale
 from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
 from .model import GEOMETRY_SPACES, FaceModel
 from .ownmesh import OwnMeshTransfer
 from .reference import is_reference_topology, require_reference_topology
-from .frames import export_scale
 from .registration import Registration, canonical_face, register
 from .rotations import compose_gradients
 from .skin import skin_colours, texture_seed
 from .spaces import add_components
-from .texture import TEXTURE_SIZE, downsample, hue_coefficients, pad_outside, reference_layout_texture, synthesise_rgb
+from .texture import (
+    TEXTURE_SIZE,
+    downsample,
+    hue_coefficients,
+    pad_outside,
+    reference_layout_texture,
+    synthesise_rgb,
+)
 
 CROWD_MODES = ("imprint", "ie")
 CHARACTER_PNG_LEVEL = 1
@@ -85,8 +99,9 @@ def texture_tone(texture: np.ndarray, model: FaceModel) -> np.ndarray:
 def _skin_bytes(vertices: np.ndarray, model: FaceModel, index: int) -> np.ndarray:
     """The generated skin of held-out human ``index`` at the working resolution's texels, (M, 3) uint8."""
     reference = model.reference
-    colours, _ = skin_colours(vertices, reference.landmarks, model.texture.work_map,
-                              texture_seed(index, HELD_OUT_SEED_BASE))
+    colours, _ = skin_colours(
+        vertices, reference.landmarks, model.texture.work_map, texture_seed(index, HELD_OUT_SEED_BASE)
+    )
     return np.round(colours * 255).astype(np.uint8)
 
 
@@ -133,7 +148,10 @@ class CrowdStyle:
         if isinstance(artistic, Registration):
             if artistic.source is not artistic.face:
                 self.own_mesh = OwnMeshTransfer.prepare(
-                    artistic.source, artistic.face, space.resolution if space is not None else None, artistic.frame
+                    artistic.source,
+                    artistic.face,
+                    space.resolution if space is not None else None,
+                    artistic.frame,
                 )
             artistic = artistic.face
         require_reference_topology(artistic)
@@ -177,12 +195,15 @@ class CrowdStyle:
         blended = {}
         for name in GEOMETRY_SPACES:
             space = model.spaces[name]
-            rows, amounts = self._taken(t, space.project(repaired.space(name)), self._artistic_coefficients[name],
-                                        space.eigenvalues)
+            rows, amounts = self._taken(
+                t, space.project(repaired.space(name)), self._artistic_coefficients[name], space.eigenvalues
+            )
             blended[name] = self._artistic_features[name].copy()
             add_components(blended[name], space.basis, rows, amounts)
         n = model.reference.n_faces
-        gradients = compose_gradients(blended["logR"].reshape(n, 3), blended["S"].reshape(n, 6), self._gradients)
+        gradients = compose_gradients(
+            blended["logR"].reshape(n, 3), blended["S"].reshape(n, 6), self._gradients
+        )
         return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
 
     def _texture_change(self, tone: np.ndarray, t: float) -> np.ndarray:
@@ -191,7 +212,9 @@ class CrowdStyle:
         if self.mode == "imprint":
             change = (1.0 - t) * imprint_texture_change(space, tone).reshape(-1)
         else:
-            rows, amounts = self._taken(t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues)
+            rows, amounts = self._taken(
+                t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues
+            )
             change = np.zeros(space.images.shape[1] * space.images.shape[2])
             add_components(change, space.images.reshape(space.n_components, -1), rows, amounts)
         images = np.zeros((2, space.resolution * space.resolution), np.float32)
@@ -210,14 +233,30 @@ class CrowdStyle:
             if change is not None and self.own_mesh.texture is not None:
                 texture = self.own_mesh.texture_image(change[0], change[1], self._own_coefficients)
             moved = self.own_mesh.vertices(result - self.artistic.vertices)
-            return Face(moved, source.faces, source.uv, texture, source.vertex_colors, name=title, normals=source.normals)
+            return Face(
+                moved,
+                source.faces,
+                source.uv,
+                texture,
+                source.vertex_colors,
+                name=title,
+                normals=source.normals,
+            )
         if change is not None:
             texture = np.empty(self.texture.saturation.shape + (3,), np.uint8)
-            synthesise_rgb(self.texture.saturation, self.texture.value, change[0], change[1], self._hue_coefficients,
-                           texture)
+            synthesise_rgb(
+                self.texture.saturation,
+                self.texture.value,
+                change[0],
+                change[1],
+                self._hue_coefficients,
+                texture,
+            )
             return Face(result, reference.faces, reference.uv, texture, name=title)
         uv = self.artistic.uv if self.artistic.uv is not None else reference.uv
-        return Face(result, reference.faces, uv, self.artistic.texture, self.artistic.vertex_colors, name=title)
+        return Face(
+            result, reference.faces, uv, self.artistic.texture, self.artistic.vertex_colors, name=title
+        )
 
     def character(self, human, t: float) -> Face:
         """The character of one human (a reference-topology Face or a Registration) at threshold t:
@@ -340,7 +379,9 @@ def _names(humans: list) -> list[str]:
         key = name.lower()
         if key in seen or key == SHEET_NAME:
             other = _label(humans[seen[key]]) if key in seen else f"the contact sheet {SHEET_NAME}.png"
-            raise DatasetError(f"would be written as {name}.obj, as {other} is; rename one", _label(humans[position]))
+            raise DatasetError(
+                f"would be written as {name}.obj, as {other} is; rename one", _label(humans[position])
+            )
         seen[key] = position
     return names
 
@@ -405,7 +446,9 @@ def _make_one(position: int):
                 loaded = register(loaded, style.model, path=human)
             human = loaded
         face = style.character(human, work.t)
-    written = save_obj(face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level, scale=work.scale)
+    written = save_obj(
+        face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level, scale=work.scale
+    )
     return position, written, _preview(face) if work.preview else None
 
 
@@ -513,7 +556,9 @@ def make_crowd(
     folder = check_output_folder(output)
     humans = crowd_humans(humans)
     names = _names(humans)
-    if folder.exists() and any(isinstance(h, Path) and h.parent.resolve() == folder.resolve() for h in humans):
+    if folder.exists() and any(
+        isinstance(h, Path) and h.parent.resolve() == folder.resolve() for h in humans
+    ):
         raise OutputError("holds the humans' meshes; write the crowd to another folder", folder)
     style = artistic if isinstance(artistic, CrowdStyle) else CrowdStyle(model, artistic, mode)
     if style.model is not model:
@@ -570,8 +615,13 @@ def _write_sheet(render: SheetRenderer, style: CrowdStyle, humans: list, preview
         if style.artistic.uv is not None and style.texture is None:
             uv = style.artistic.uv
     characters = [
-        Face(vertices.astype(np.float64), faces, uv if texture is not None else None, texture,
-             colours if texture is None else None)
+        Face(
+            vertices.astype(np.float64),
+            faces,
+            uv if texture is not None else None,
+            texture,
+            colours if texture is None else None,
+        )
         for vertices, texture in previews
     ]
     titles = [_label(human) if not isinstance(human, Path) else human.name for human in humans]

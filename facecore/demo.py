@@ -68,7 +68,9 @@ def sculpt_goblin(reference: Reference, vertices: np.ndarray) -> np.ndarray:
     for side in (-1.0, 1.0):
         ear = np.array([side * 7.6, 1.0, 2.0])
         weight = _falloff(rest, ear, 4.0)
-        out += weight[:, None] * ((rest - ear) * np.array([0.9, 0.6, 0.2]) + np.array([side * 1.6, 1.8, -0.5]))
+        out += weight[:, None] * (
+            (rest - ear) * np.array([0.9, 0.6, 0.2]) + np.array([side * 1.6, 1.8, -0.5])
+        )
     brow = marks[[19, 24]].mean(axis=0)
     weight = _falloff(rest, brow, 5.0)
     out += weight[:, None] * np.array([0.0, -0.3, 0.9])
@@ -103,7 +105,9 @@ def make_demo_faces(reference: Reference) -> tuple[np.ndarray, np.ndarray]:
     return held_out_human(reference, DEMO_HUMAN_INDEX), sculpt_cartoon(reference)
 
 
-def make_demo_textures(reference: Reference, human: np.ndarray, cartoon: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def make_demo_textures(
+    reference: Reference, human: np.ndarray, cartoon: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """1024² textures of the demo faces: the human's a held-out generated skin, the cartoon's a
     smooth pastel-green skin with rosy cheeks and lips and dark brows, in its own colours."""
     from .dataset import HELD_OUT_SEED_BASE
@@ -111,7 +115,9 @@ def make_demo_textures(reference: Reference, human: np.ndarray, cartoon: np.ndar
     from .texture import full_map, pad_outside, to_hsv, to_rgb
 
     layout = full_map()
-    human_texture, _ = skin_texture(human, reference.landmarks, layout, texture_seed(DEMO_HUMAN_INDEX, HELD_OUT_SEED_BASE))
+    human_texture, _ = skin_texture(
+        human, reference.landmarks, layout, texture_seed(DEMO_HUMAN_INDEX, HELD_OUT_SEED_BASE)
+    )
     base, _ = skin_texture(cartoon, reference.landmarks, layout, (DEMO_HUMAN_INDEX, 4242))
     hsv = to_hsv(base).astype(np.float64)
     reddish = np.clip(1.0 - np.abs(((hsv[..., 0] + 0.5) % 1.0) - 0.5) / 0.08, 0, 1) * (hsv[..., 1] > 0.45)
@@ -178,8 +184,8 @@ def cartoon_head(reference: Reference, eye_detail: int = 3) -> tuple[Face, dict[
 def demo_mesh_path(name: str):
     """The shipped demo face ``name`` (one of ``DEMO_MESHES``) in a topology of its own, as a PLY
     with vertex colours and its ``.landmarks.json`` sidecar beside it."""
-    import importlib.resources
+    from .reference import asset_path
 
     if name not in DEMO_MESHES:
         raise ValueError(f"no demo mesh {name!r}; there are {', '.join(DEMO_MESHES)}")
-    return importlib.resources.files("facecore.assets.demo_meshes").joinpath(f"{name}.ply")
+    return asset_path(f"demo_meshes/{name}.ply")

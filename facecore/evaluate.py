@@ -19,9 +19,9 @@ import csv
 import io
 import json
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -117,10 +117,14 @@ def proportions(points: np.ndarray) -> np.ndarray:
     return (distances @ averaging.T) / interocular[..., None]
 
 
-def population_landmarks(reference: Reference, count: int = POPULATION_FACES, seed: int = DATASET_SEED) -> np.ndarray:
+def population_landmarks(
+    reference: Reference, count: int = POPULATION_FACES, seed: int = DATASET_SEED
+) -> np.ndarray:
     """Landmarks (count, 68, 3) float64 of the first ``count`` dataset humans (as ``sample_humans``)."""
     modes = reference.identity_modes[:, reference.landmarks].astype(np.float64)
-    return reference.vertices[reference.landmarks] + np.einsum("nk,kij->nij", identity_weights(count, seed), modes)
+    return reference.vertices[reference.landmarks] + np.einsum(
+        "nk,kij->nij", identity_weights(count, seed), modes
+    )
 
 
 def _cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -150,13 +154,19 @@ class ProportionObserver:
     population: str = ""
 
     @classmethod
-    def of_population(cls, reference: Reference, count: int = POPULATION_FACES, weber: float = WEBER_FRACTION):
+    def of_population(
+        cls, reference: Reference, count: int = POPULATION_FACES, weber: float = WEBER_FRACTION
+    ):
         """The observer whose norm is the first ``count`` faces of the default dataset (seed 2014)."""
         features = proportions(population_landmarks(reference, count))
-        return cls(features.mean(axis=0), features.std(axis=0), float(weber),
-                   f"the first {count} dataset humans (seed {DATASET_SEED})")
+        return cls(
+            features.mean(axis=0),
+            features.std(axis=0),
+            float(weber),
+            f"the first {count} dataset humans (seed {DATASET_SEED})",
+        )
 
-    def without_noise(self) -> "ProportionObserver":
+    def without_noise(self) -> ProportionObserver:
         """The same observer with perfect perception (the brief's literal definition; for reference)."""
         return ProportionObserver(self.mean, self.scale, 0.0, self.population)
 
@@ -195,9 +205,11 @@ class ProportionObserver:
         """The definition as plain data (for the report)."""
         return {
             "coding": "norm-based: the human's deviation from the population mean against each candidate's "
-                      "deviation from the three candidates' mean, standardised by the population's spread; "
-                      "the pick is the highest cosine similarity, ties at random",
-            "proportions": [{"name": name, "landmark_pairs": [list(p) for p in group]} for name, group in PROPORTIONS],
+            "deviation from the three candidates' mean, standardised by the population's spread; "
+            "the pick is the highest cosine similarity, ties at random",
+            "proportions": [
+                {"name": name, "landmark_pairs": [list(p) for p in group]} for name, group in PROPORTIONS
+            ],
             "normaliser": "inter-ocular distance (centres of landmarks 36-41 and 42-47)",
             "weber_fraction": self.weber,
             "population": self.population,
@@ -237,8 +249,9 @@ def recognition_rates(
     results = np.asarray(results, np.float64)
     rng = np.random.default_rng(seed)
     shown = draw_trials(humans.shape[0], results.shape[0], questionnaires, rng)
-    picks = observer.choose(np.broadcast_to(humans, shown.shape[:-1] + humans.shape[1:]),
-                            trial_candidates(results, shown), rng)
+    picks = observer.choose(
+        np.broadcast_to(humans, shown.shape[:-1] + humans.shape[1:]), trial_candidates(results, shown), rng
+    )
     return (picks == 0).mean(axis=-1)
 
 
@@ -329,11 +342,15 @@ def texture_delta_e(lab: np.ndarray, artistic_lab: np.ndarray) -> float:
 def check_counts(humans: int, textured: int = 0, questionnaires: int = 1) -> None:
     """Validate the sizes of an evaluation: at least 3 humans, 0 to all of them textured, a questionnaire."""
     if humans < CANDIDATES:
-        raise ParameterError(f"the number of humans must be at least {CANDIDATES} "
-                             f"(a trial shows three different humans), got {humans}")
+        raise ParameterError(
+            f"the number of humans must be at least {CANDIDATES} "
+            f"(a trial shows three different humans), got {humans}"
+        )
     if not 0 <= textured <= humans:
-        raise ParameterError(f"the number of textured humans must be between 0 and the number of humans "
-                             f"({humans}), got {textured}")
+        raise ParameterError(
+            f"the number of textured humans must be between 0 and the number of humans "
+            f"({humans}), got {textured}"
+        )
     if questionnaires < 1:
         raise ParameterError(f"the number of questionnaires must be at least 1, got {questionnaires}")
 
@@ -542,7 +559,7 @@ def evaluate(
     observer : ProportionObserver, optional
         Default: ``ProportionObserver.of_population(model.reference)``.
     network : observer.Describer, optional
-        A second, network observer (``app.recognition.NetworkObserver``): an object whose
+        A second, network observer (``embody.recognition.NetworkObserver``): an object whose
         ``descriptors(vertices (N, n, 3), textures=None)`` returns (N, D) descriptors and whose
         ``describe()`` returns its definition. Every result, human and artistic face is then
         described (grey; and textured for the humans and styles with a colour), and the
@@ -577,7 +594,9 @@ def evaluate(
         seen = _NetworkSweep(network, model.reference, humans, styles, shape, textures=work_map is not None)
     if seen is not None:
         # Each face the network is shown (render, chip, ResNet) costs about 1.5 geometry blends.
-        units += NETWORK_FACE_UNITS * len(MODES) * len(styles) * len(thresholds) * (len(humans) + sum(textured))
+        units += (
+            NETWORK_FACE_UNITS * len(MODES) * len(styles) * len(thresholds) * (len(humans) + sum(textured))
+        )
         report(0.0, "the network observer: humans and artistic faces")
         seen.describe_inputs()
     done = 0.0
@@ -585,8 +604,9 @@ def evaluate(
         style_plain = _plain(style)
         style_lab = None
         if work_map is not None and _has_colour(style):
-            style_lab = texture_lab(seen.style_textures[s] if seen is not None else _reference_texture(style, model),
-                                    work_map)
+            style_lab = texture_lab(
+                seen.style_textures[s] if seen is not None else _reference_texture(style, model), work_map
+            )
         for h, human in enumerate(humans):
             report(done / units, f"{style.name or f'style {s + 1}'}, human {h + 1}/{len(humans)}")
             for m, mode in enumerate(MODES):
@@ -622,7 +642,9 @@ def evaluate(
     for m in range(len(MODES)):
         for k in range(len(thresholds)):
             results = features[m, :, :, k]
-            recognition[m, :, :, k] = recognition_rates(observer, human_features, results, questionnaires, seed)
+            recognition[m, :, :, k] = recognition_rates(
+                observer, human_features, results, questionnaires, seed
+            )
             noiseless[m, :, :, k] = recognition_rates(perfect, human_features, results, questionnaires, seed)
     return Evaluation(
         methods=MODES,
@@ -659,10 +681,12 @@ class _NetworkSweep:
         self.textures = textures and any(map(_has_colour, humans)) and any(map(_has_colour, styles))
         self.humans, self.styles = humans, styles
         self.shape = shape
-        self.style_textures = [reference_layout_texture(style, reference) if _has_colour(style) else None
-                               for style in styles]
-        self.human_textures = [reference_layout_texture(human, reference) if _has_colour(human) else None
-                               for human in humans]
+        self.style_textures = [
+            reference_layout_texture(style, reference) if _has_colour(style) else None for style in styles
+        ]
+        self.human_textures = [
+            reference_layout_texture(human, reference) if _has_colour(human) else None for human in humans
+        ]
         self.results = None
         self.textured_results = None
 
@@ -675,10 +699,14 @@ class _NetworkSweep:
         self.textured_artistic = np.full((len(self.styles), size), np.nan)
         for index, texture in enumerate(self.human_textures if self.textures else ()):
             if texture is not None:
-                self.textured_humans[index] = self.network.descriptors(self.humans[index].vertices[None], [texture])[0]
+                self.textured_humans[index] = self.network.descriptors(
+                    self.humans[index].vertices[None], [texture]
+                )[0]
         for index, texture in enumerate(self.style_textures if self.textures else ()):
             if texture is not None:
-                self.textured_artistic[index] = self.network.descriptors(self.styles[index].vertices[None], [texture])[0]
+                self.textured_artistic[index] = self.network.descriptors(
+                    self.styles[index].vertices[None], [texture]
+                )[0]
         if self.textures:
             self.textured_results = np.full(self.results.shape, np.nan)
 
@@ -699,21 +727,26 @@ class _NetworkSweep:
         recognition = np.empty((methods, questionnaires, styles, steps))
         for m in range(methods):
             for k in range(steps):
-                recognition[m, :, :, k] = network_recognition_rates(self.human_descriptors, self.results[m, :, :, k],
-                                                                    questionnaires, seed)
+                recognition[m, :, :, k] = network_recognition_rates(
+                    self.human_descriptors, self.results[m, :, :, k], questionnaires, seed
+                )
         fields = {
             "network_observer": self.network.describe() if hasattr(self.network, "describe") else {},
             "network_humans": self.human_descriptors,
             "network_artistic": self.artistic_descriptors,
             "network_results": self.results,
-            "network_distance": descriptor_distance(self.results, self.artistic_descriptors[None, :, None, None]),
+            "network_distance": descriptor_distance(
+                self.results, self.artistic_descriptors[None, :, None, None]
+            ),
             "network_recognition": recognition,
-            "network_style_recognition": (style_recognition_rates(self.results, self.artistic_descriptors, seed)
-                                          if styles > 1 else None),
+            "network_style_recognition": (
+                style_recognition_rates(self.results, self.artistic_descriptors, seed) if styles > 1 else None
+            ),
         }
         if self.textured_results is not None:
             fields["network_textured_distance"] = descriptor_distance(
-                self.textured_results, self.textured_artistic[None, :, None, None])
+                self.textured_results, self.textured_artistic[None, :, None, None]
+            )
             humans = np.flatnonzero(np.isfinite(self.textured_humans).all(axis=1))
             coloured = np.flatnonzero(np.isfinite(self.textured_artistic).all(axis=1))
             if len(humans) >= CANDIDATES and len(coloured):
@@ -721,8 +754,9 @@ class _NetworkSweep:
                 for m in range(methods):
                     for k in range(steps):
                         results = self.textured_results[m][np.ix_(coloured, humans)][:, :, k]
-                        rates[m][:, coloured, k] = network_recognition_rates(self.textured_humans[humans], results,
-                                                                             questionnaires, seed)
+                        rates[m][:, coloured, k] = network_recognition_rates(
+                            self.textured_humans[humans], results, questionnaires, seed
+                        )
                 fields["network_textured_recognition"] = rates
         return fields
 
@@ -772,8 +806,9 @@ class EqualRetention:
     network_recognition: np.ndarray | None = None
 
 
-def equal_retention(evaluation: Evaluation, levels: Sequence[float] | None = None,
-                    measure: str = "geometry") -> EqualRetention:
+def equal_retention(
+    evaluation: Evaluation, levels: Sequence[float] | None = None, measure: str = "geometry"
+) -> EqualRetention:
     """Interpolate every method's curve at common style-retention levels.
 
     Parameters
@@ -790,16 +825,25 @@ def equal_retention(evaluation: Evaluation, levels: Sequence[float] | None = Non
         raise ParameterError(f"the style measure must be one of {', '.join(STYLE_MEASURES)}, got {measure!r}")
     network = evaluation.has_network
     if measure == "network" and not network:
-        raise ParameterError("equal retention at network distance needs an evaluation with the network observer")
+        raise ParameterError(
+            "equal retention at network distance needs an evaluation with the network observer"
+        )
     geometry = evaluation.style_distance()
     distance = geometry if measure == "geometry" else evaluation.network_style_distance()
     if levels is None:
-        levels = distance.max(axis=1).min() * np.arange(1, EQUAL_RETENTION_LEVELS + 1) / EQUAL_RETENTION_LEVELS
+        levels = (
+            distance.max(axis=1).min() * np.arange(1, EQUAL_RETENTION_LEVELS + 1) / EQUAL_RETENTION_LEVELS
+        )
     levels = np.asarray(levels, np.float64)
-    curves = {"thresholds": evaluation.thresholds, "texture_delta_e": evaluation.texture_difference(),
-              "geometry_distance": geometry}
-    rates = {"recognition": evaluation.recognition_rate(),
-             "recognition_noiseless": evaluation.recognition_rate(noiseless=True)}
+    curves = {
+        "thresholds": evaluation.thresholds,
+        "texture_delta_e": evaluation.texture_difference(),
+        "geometry_distance": geometry,
+    }
+    rates = {
+        "recognition": evaluation.recognition_rate(),
+        "recognition_noiseless": evaluation.recognition_rate(noiseless=True),
+    }
     if network:
         curves["network_distance"] = evaluation.network_style_distance()
         rates["network_recognition"] = evaluation.network_recognition_rate()
@@ -815,7 +859,9 @@ def equal_retention(evaluation: Evaluation, levels: Sequence[float] | None = Non
             out[name][m] = np.interp(levels, x, (curve if curve.ndim == 1 else curve[m])[order])
         for name, source in rates.items():
             # Per questionnaire: the spread at a level is then the spread of real questionnaires.
-            out[name][m] = np.stack([np.interp(levels, x, questionnaire) for questionnaire in source[m][:, order]])
+            out[name][m] = np.stack(
+                [np.interp(levels, x, questionnaire) for questionnaire in source[m][:, order]]
+            )
     out[f"{measure}_distance"][:] = levels  # exactly, not through interpolation
     return EqualRetention(levels=levels, monotone=monotone, measure=measure, **out)
 
@@ -902,12 +948,19 @@ def _equal_rows(evaluation: Evaluation, equal: EqualRetention) -> dict:
                     row["network_distance"] = float(equal.network_distance[m, i])
                 row["network_recognition"] = _stats(equal.network_recognition[m, :, i])
             rows[method].append(row)
-    return {"measure": equal.measure, "monotone": dict(zip(evaluation.methods, equal.monotone.tolist())),
-            "rows": rows}
+    return {
+        "measure": equal.measure,
+        "monotone": dict(zip(evaluation.methods, equal.monotone.tolist())),
+        "rows": rows,
+    }
 
 
-def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | None = None,
-                equal_network: EqualRetention | None = None) -> dict:
+def report_data(
+    evaluation: Evaluation,
+    equal: EqualRetention,
+    command: str | None = None,
+    equal_network: EqualRetention | None = None,
+) -> dict:
     """Every number of an evaluation as plain data (what the JSON holds).
 
     ``equal`` is the equal-retention table at geometric distance; ``equal_network`` the one at
@@ -926,8 +979,9 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
             row = {
                 "t": float(t),
                 "geometry_distance": float(distance[m, k]),
-                "geometry_distance_by_style": dict(zip(evaluation.styles, _round(
-                    evaluation.geometry_distance[m, :, :, k].mean(axis=1), 9))),
+                "geometry_distance_by_style": dict(
+                    zip(evaluation.styles, _round(evaluation.geometry_distance[m, :, :, k].mean(axis=1), 9))
+                ),
                 "texture_delta_e": _finite(texture[m, k]),
                 "texture_delta_e_by_style": {
                     style: _nan_mean(values)
@@ -935,7 +989,8 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
                 },
                 "recognition": _stats(rates[m, :, k]),
                 "recognition_by_style": {
-                    style: _stats(evaluation.recognition[m, :, s, k]) for s, style in enumerate(evaluation.styles)
+                    style: _stats(evaluation.recognition[m, :, s, k])
+                    for s, style in enumerate(evaluation.styles)
                 },
                 "recognition_noiseless": _stats(noiseless[m, :, k]),
             }
@@ -960,7 +1015,7 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
         "style_retention": {
             "geometry": "mean vertex distance from the artistic face / its bounding-box diagonal",
             "texture": "mean CIEDE2000 delta E over the face-area texels, both textures block-averaged "
-                       f"to {evaluation.texture_resolution} x {evaluation.texture_resolution}",
+            f"to {evaluation.texture_resolution} x {evaluation.texture_resolution}",
         },
         "observer": evaluation.observer.describe(),
         "sweep": sweep,
@@ -980,40 +1035,64 @@ def report_data(evaluation: Evaluation, equal: EqualRetention, command: str | No
     if not evaluation.has_network:
         return data
     styles = len(evaluation.styles)
-    data["style_retention"]["network"] = ("Euclidean distance between the descriptors of the result's and the "
-                                          "artistic face's renders (grey)")
+    data["style_retention"]["network"] = (
+        "Euclidean distance between the descriptors of the result's and the artistic face's renders (grey)"
+    )
     data["network_observer"] = {
         **evaluation.network_observer,
         "identity_question": "the same three-alternative trials as the proportion observer's (same seed, same "
-                             "distractors); the pick is the candidate whose descriptor is nearest the human's",
+        "distractors); the pick is the candidate whose descriptor is nearest the human's",
         "style_question": f"which of the {styles} artistic faces a result was made from: the nearest artistic "
-                          f"descriptor (chance 1/{styles})" + ("; trivial with one style, not reported" if styles < 2
-                                                               else ""),
+        f"descriptor (chance 1/{styles})" + ("; trivial with one style, not reported" if styles < 2 else ""),
         "textured": "the humans with a texture and the styles with a colour are also rendered textured; their "
-                    "recognition is among the textured humans only (at least 3), with trials of its own",
-        "descriptors": {"humans": _round(evaluation.network_humans, 8),
-                        "artistic": _round(evaluation.network_artistic, 8)},
+        "recognition is among the textured humans only (at least 3), with trials of its own",
+        "descriptors": {
+            "humans": _round(evaluation.network_humans, 8),
+            "artistic": _round(evaluation.network_artistic, 8),
+        },
     }
     data["equal_network_retention"] = _equal_rows(evaluation, equal_network)
     data["per_face"]["network_distance"] = _round(evaluation.network_distance, 9)
-    data["per_face"]["network_textured_distance"] = (None if evaluation.network_textured_distance is None
-                                                     else _nested(evaluation.network_textured_distance, 9))
+    data["per_face"]["network_textured_distance"] = (
+        None
+        if evaluation.network_textured_distance is None
+        else _nested(evaluation.network_textured_distance, 9)
+    )
     data["per_questionnaire"]["network_recognition"] = _round(evaluation.network_recognition)
     data["per_questionnaire"]["network_textured_recognition"] = (
-        None if evaluation.network_textured_recognition is None else _nested(evaluation.network_textured_recognition))
+        None
+        if evaluation.network_textured_recognition is None
+        else _nested(evaluation.network_textured_recognition)
+    )
     data["network_style_recognition"] = {
         "axes": "method, style, t",
         "chance": 1.0 / styles,
-        "rates": None if evaluation.network_style_recognition is None else _round(evaluation.network_style_recognition),
+        "rates": None
+        if evaluation.network_style_recognition is None
+        else _round(evaluation.network_style_recognition),
     }
     return data
 
 
-CSV_COLUMNS = ("table", "method", "style", "t", "geometry_distance", "texture_delta_e",
-               "recognition_mean", "recognition_std", "noiseless_mean", "noiseless_std",
-               "network_distance", "network_recognition_mean", "network_recognition_std",
-               "network_style_recognition", "network_textured_distance",
-               "network_textured_recognition_mean", "network_textured_recognition_std")
+CSV_COLUMNS = (
+    "table",
+    "method",
+    "style",
+    "t",
+    "geometry_distance",
+    "texture_delta_e",
+    "recognition_mean",
+    "recognition_std",
+    "noiseless_mean",
+    "noiseless_std",
+    "network_distance",
+    "network_recognition_mean",
+    "network_recognition_std",
+    "network_style_recognition",
+    "network_textured_distance",
+    "network_textured_recognition_mean",
+    "network_textured_recognition_std",
+)
 """The CSV's columns: the first ten are the proportion observer's (as they always were); the
 ``network_`` ones are empty for an evaluation without the network observer."""
 
@@ -1029,7 +1108,9 @@ def _mean_std(rates) -> tuple[str, str]:
     return _number(rates.mean()), _number(rates.std())
 
 
-def csv_rows(evaluation: Evaluation, equal: EqualRetention, equal_network: EqualRetention | None = None) -> list[dict]:
+def csv_rows(
+    evaluation: Evaluation, equal: EqualRetention, equal_network: EqualRetention | None = None
+) -> list[dict]:
     """The sweep (overall and per style) and the equal-retention tables as CSV rows.
 
     Tables: ``sweep``; ``equal_retention`` (at equal geometric distance); and with the network
@@ -1057,33 +1138,86 @@ def csv_rows(evaluation: Evaluation, equal: EqualRetention, equal_network: Equal
             values = evaluation.network_textured_recognition[m, :, pick, k]
             values = values[:, np.isfinite(values).all(axis=0)].mean(axis=1) if s is None else values
             textured_rates = values if np.isfinite(values).all() and values.size else None
-        return (_number(evaluation.network_distance[m, pick, :, k].mean()), *_mean_std(recognition),
-                "" if style is None else _number(style[m, pick, k].mean()), _number(textured_distance),
-                *_mean_std(textured_rates))
+        return (
+            _number(evaluation.network_distance[m, pick, :, k].mean()),
+            *_mean_std(recognition),
+            "" if style is None else _number(style[m, pick, k].mean()),
+            _number(textured_distance),
+            *_mean_std(textured_rates),
+        )
 
     for m, method in enumerate(evaluation.methods):
         for k, t in enumerate(evaluation.thresholds):
-            rows.append(dict(zip(CSV_COLUMNS, ("sweep", method, "all", _number(t), _number(distance[m, k]),
-                                               _number(texture[m, k]), *_mean_std(rates[m, :, k]),
-                                               *_mean_std(noiseless[m, :, k]), *network_cells(m, k, None)))))
+            rows.append(
+                dict(
+                    zip(
+                        CSV_COLUMNS,
+                        (
+                            "sweep",
+                            method,
+                            "all",
+                            _number(t),
+                            _number(distance[m, k]),
+                            _number(texture[m, k]),
+                            *_mean_std(rates[m, :, k]),
+                            *_mean_std(noiseless[m, :, k]),
+                            *network_cells(m, k, None),
+                        ),
+                    )
+                )
+            )
             for s, style in enumerate(evaluation.styles):
-                rows.append(dict(zip(CSV_COLUMNS, (
-                    "sweep", method, style, _number(t), _number(evaluation.geometry_distance[m, s, :, k].mean()),
-                    _number(_nan_mean(evaluation.texture_delta_e[m, s, :, k])),
-                    *_mean_std(evaluation.recognition[m, :, s, k]),
-                    *_mean_std(evaluation.recognition_noiseless[m, :, s, k]), *network_cells(m, k, s)))))
+                rows.append(
+                    dict(
+                        zip(
+                            CSV_COLUMNS,
+                            (
+                                "sweep",
+                                method,
+                                style,
+                                _number(t),
+                                _number(evaluation.geometry_distance[m, s, :, k].mean()),
+                                _number(_nan_mean(evaluation.texture_delta_e[m, s, :, k])),
+                                *_mean_std(evaluation.recognition[m, :, s, k]),
+                                *_mean_std(evaluation.recognition_noiseless[m, :, s, k]),
+                                *network_cells(m, k, s),
+                            ),
+                        )
+                    )
+                )
     for table, levels in (("equal_retention", equal), ("equal_network_retention", equal_network)):
         if levels is None:
             continue
         for m, method in enumerate(evaluation.methods):
             for i in range(len(levels.levels)):
-                network_rates = None if levels.network_recognition is None else levels.network_recognition[m, :, i]
-                rows.append(dict(zip(CSV_COLUMNS, (
-                    table, method, "all", _number(levels.thresholds[m, i]), _number(levels.geometry_distance[m, i]),
-                    _number(levels.texture_delta_e[m, i]), *_mean_std(levels.recognition[m, :, i]),
-                    *_mean_std(levels.recognition_noiseless[m, :, i]),
-                    "" if levels.network_distance is None else _number(levels.network_distance[m, i]),
-                    *_mean_std(network_rates), "", "", "", ""))))
+                network_rates = (
+                    None if levels.network_recognition is None else levels.network_recognition[m, :, i]
+                )
+                rows.append(
+                    dict(
+                        zip(
+                            CSV_COLUMNS,
+                            (
+                                table,
+                                method,
+                                "all",
+                                _number(levels.thresholds[m, i]),
+                                _number(levels.geometry_distance[m, i]),
+                                _number(levels.texture_delta_e[m, i]),
+                                *_mean_std(levels.recognition[m, :, i]),
+                                *_mean_std(levels.recognition_noiseless[m, :, i]),
+                                ""
+                                if levels.network_distance is None
+                                else _number(levels.network_distance[m, i]),
+                                *_mean_std(network_rates),
+                                "",
+                                "",
+                                "",
+                                "",
+                            ),
+                        )
+                    )
+                )
     return rows
 
 
@@ -1100,13 +1234,25 @@ def _curves(ax, evaluation: Evaluation, x_values: np.ndarray, rates: np.ndarray,
         ax.plot(x, mean, "o-", color=colour, markersize=3.5, label=method_label(method))
         for k, t in enumerate(evaluation.thresholds):
             if t in LABELLED_THRESHOLDS:
-                ax.annotate(f"t={t:g}", (x[k], mean[k]), textcoords="offset points",
-                            xytext=LABEL_OFFSETS.get(method, DEFAULT_LABEL_OFFSET), fontsize=7, color=colour)
+                ax.annotate(
+                    f"t={t:g}",
+                    (x[k], mean[k]),
+                    textcoords="offset points",
+                    xytext=LABEL_OFFSETS.get(method, DEFAULT_LABEL_OFFSET),
+                    fontsize=7,
+                    color=colour,
+                )
     ax.axhline(100 / CANDIDATES, color="0.4", linestyle=":", linewidth=1, label="chance (1 in 3)")
     if paper:
         for method, rate in PAPER_RATES.items():
-            ax.axhline(100 * rate, color=method_colour(method, 0), linestyle="--", linewidth=0.8, alpha=0.7,
-                       label=f"paper, {method_label(method)} (users' t)")
+            ax.axhline(
+                100 * rate,
+                color=method_colour(method, 0),
+                linestyle="--",
+                linewidth=0.8,
+                alpha=0.7,
+                label=f"paper, {method_label(method)} (users' t)",
+            )
     ax.set_xlim(left=0)
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
@@ -1124,23 +1270,29 @@ def plot(evaluation: Evaluation, equal: EqualRetention, equal_network: EqualRete
         equal_network = equal_retention(evaluation, measure="network")
     figure = Figure(figsize=(17, 10) if network else (12, 5), dpi=110)
     FigureCanvasAgg(figure)
-    grid = figure.subplots(2, 3, squeeze=False) if network else figure.subplots(1, 2, sharey=True, squeeze=False)
+    grid = (
+        figure.subplots(2, 3, squeeze=False) if network else figure.subplots(1, 2, sharey=True, squeeze=False)
+    )
     rates = 100 * evaluation.recognition_rate()
     geometry = 100 * evaluation.style_distance()
     geometry_label = "geometry: mean vertex distance from the artistic face (% of its diagonal)"
     texture_label = f"texture: mean CIEDE2000 ΔE from the artistic face ({evaluation.texture_resolution}²)"
     if not network:
-        panels = [(grid[0, 0], geometry, rates, geometry_label, equal), (grid[0, 1], evaluation.texture_difference(),
-                                                                         rates, texture_label, None)]
+        panels = [
+            (grid[0, 0], geometry, rates, geometry_label, equal),
+            (grid[0, 1], evaluation.texture_difference(), rates, texture_label, None),
+        ]
     else:
         distance = evaluation.network_style_distance()
         network_rates = 100 * evaluation.network_recognition_rate()
         network_label = "network: mean descriptor distance from the artistic face"
-        panels = [(grid[0, 0], geometry, rates, geometry_label, equal),
-                  (grid[0, 1], distance, rates, network_label, equal_network),
-                  (grid[0, 2], evaluation.texture_difference(), rates, texture_label, None),
-                  (grid[1, 0], geometry, network_rates, geometry_label, equal),
-                  (grid[1, 1], distance, network_rates, network_label, equal_network)]
+        panels = [
+            (grid[0, 0], geometry, rates, geometry_label, equal),
+            (grid[0, 1], distance, rates, network_label, equal_network),
+            (grid[0, 2], evaluation.texture_difference(), rates, texture_label, None),
+            (grid[1, 0], geometry, network_rates, geometry_label, equal),
+            (grid[1, 1], distance, network_rates, network_label, equal_network),
+        ]
     for ax, x_values, y_values, label, levels in panels:
         _curves(ax, evaluation, x_values, y_values)
         ax.set_xlabel(label)
@@ -1148,8 +1300,11 @@ def plot(evaluation: Evaluation, equal: EqualRetention, equal_network: EqualRete
             scale = 100 if levels.measure == "geometry" else 1
             for level in scale * levels.levels:
                 ax.axvline(level, color="0.75", linewidth=0.6, zorder=0)
-    grid[0, 0].set_ylabel("proportion observer: recognition (%), mean ± std" if network
-                          else "recognition rate (%), mean ± std over questionnaires")
+    grid[0, 0].set_ylabel(
+        "proportion observer: recognition (%), mean ± std"
+        if network
+        else "recognition rate (%), mean ± std over questionnaires"
+    )
     grid[0, 0].legend(loc="lower right", fontsize=8)
     if network:
         grid[1, 0].set_ylabel("network observer: recognition (%), mean ± std")
@@ -1176,11 +1331,24 @@ def _style_panel(ax, evaluation: Evaluation) -> None:
     ax.grid(alpha=0.3)
     rates = evaluation.network_style_rate()
     if rates is None:
-        ax.text(0.5, 0.5, "one style: the style question is trivial", ha="center", va="center", transform=ax.transAxes)
+        ax.text(
+            0.5,
+            0.5,
+            "one style: the style question is trivial",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+        )
         return
     for m, method in enumerate(evaluation.methods):
-        ax.plot(evaluation.thresholds, 100 * rates[m], "o-", color=method_colour(method, m), markersize=3.5,
-                label=method_label(method))
+        ax.plot(
+            evaluation.thresholds,
+            100 * rates[m],
+            "o-",
+            color=method_colour(method, m),
+            markersize=3.5,
+            label=method_label(method),
+        )
     ax.axhline(100 / styles, color="0.4", linestyle=":", linewidth=1, label=f"chance (1 in {styles})")
     ax.legend(loc="lower right", fontsize=8)
 
@@ -1207,8 +1375,13 @@ def check_report_folder(folder: str | Path) -> Path:
     return folder
 
 
-def write_report(evaluation: Evaluation, folder: str | Path, equal: EqualRetention | None = None,
-                 command: str | None = None, equal_network: EqualRetention | None = None) -> list[Path]:
+def write_report(
+    evaluation: Evaluation,
+    folder: str | Path,
+    equal: EqualRetention | None = None,
+    command: str | None = None,
+    equal_network: EqualRetention | None = None,
+) -> list[Path]:
     """Write ``evaluation.json``, ``evaluation.csv`` and ``evaluation.png`` into ``folder``, atomically.
 
     ``equal`` and ``equal_network`` are the equal-retention tables at geometric and at network

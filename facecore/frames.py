@@ -137,7 +137,9 @@ def similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarra
 
 def landmark_frame(reference_points: np.ndarray, points: np.ndarray) -> Frame:
     """The full similarity laying the reference's landmarks (L, 3) onto a mesh's (L, 3)."""
-    scale, rotation, shift = similarity(np.asarray(reference_points, np.float64), np.asarray(points, np.float64))
+    scale, rotation, shift = similarity(
+        np.asarray(reference_points, np.float64), np.asarray(points, np.float64)
+    )
     return Frame(scale, rotation, shift)
 
 
@@ -145,7 +147,9 @@ def units_frame(reference_vertices: np.ndarray, vertices: np.ndarray) -> Frame:
     """The units and axes of a mesh in the reference topology: the vertex-by-vertex similarity to
     the reference with its scale snapped to the nearest of ``UNITS`` and its rotation to the
     nearest axis-aligned frame; no shift. A centimetre, Y-up face gets the identity exactly."""
-    scale, rotation, _ = similarity(np.asarray(reference_vertices, np.float64), np.asarray(vertices, np.float64))
+    scale, rotation, _ = similarity(
+        np.asarray(reference_vertices, np.float64), np.asarray(vertices, np.float64)
+    )
     if not np.isfinite(scale) or scale <= 0:
         return Frame()
     unit = min(UNITS.values(), key=lambda value: abs(np.log(scale / value)))

@@ -32,7 +32,8 @@ def vertex_face_incidence(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     """The (n, T) matrix with a 1 where vertex v is a corner of triangle t."""
     faces = np.asarray(faces)
     return sp.csr_matrix(
-        (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))), shape=(n_vertices, len(faces))
+        (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+        shape=(n_vertices, len(faces)),
     )
 
 
@@ -82,7 +83,7 @@ class RestFrames:
     areas: np.ndarray
 
     @classmethod
-    def of(cls, vertices: np.ndarray, faces: np.ndarray) -> "RestFrames":
+    def of(cls, vertices: np.ndarray, faces: np.ndarray) -> RestFrames:
         frames, double_area = _edge_frames(np.asarray(vertices, np.float64), faces)
         if (double_area <= 1e-12 * double_area.max()).any():
             raise ValueError("the rest face has degenerate triangles")
@@ -119,7 +120,7 @@ class GeometryFeatures:
     stretch: np.ndarray
 
     @classmethod
-    def of_gradients(cls, gradients: np.ndarray) -> "GeometryFeatures":
+    def of_gradients(cls, gradients: np.ndarray) -> GeometryFeatures:
         """Polar-decompose gradients F = R S and take log R."""
         rotations, stretches = polar_decompose(np.ascontiguousarray(gradients, np.float64))
         return cls(log_rotation=log_rotations(rotations), stretch=stretches)

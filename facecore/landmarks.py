@@ -48,10 +48,22 @@ MIRROR = {}
 for _a, _b in (
     *((i, 16 - i) for i in range(8)),
     *((17 + i, 26 - i) for i in range(5)),
-    (31, 35), (32, 34),
-    (36, 45), (37, 44), (38, 43), (39, 42), (40, 47), (41, 46),
-    (48, 54), (49, 53), (50, 52), (59, 55), (58, 56),
-    (60, 64), (61, 63), (67, 65),
+    (31, 35),
+    (32, 34),
+    (36, 45),
+    (37, 44),
+    (38, 43),
+    (39, 42),
+    (40, 47),
+    (41, 46),
+    (48, 54),
+    (49, 53),
+    (50, 52),
+    (59, 55),
+    (58, 56),
+    (60, 64),
+    (61, 63),
+    (67, 65),
 ):
     MIRROR[_a], MIRROR[_b] = _b, _a
 
@@ -76,8 +88,11 @@ def landmark_name(index: int) -> str:
 
 def _symmetry_normal(placed: dict[int, np.ndarray], fallback: np.ndarray) -> np.ndarray:
     """The unit normal of the plane of symmetry, from the left/right pairs placed (else ``fallback``)."""
-    pairs = [np.asarray(placed[a]) - np.asarray(placed[b]) for a, b in MIRROR.items() if a < b and b in placed
-             and a in placed]
+    pairs = [
+        np.asarray(placed[a]) - np.asarray(placed[b])
+        for a, b in MIRROR.items()
+        if a < b and b in placed and a in placed
+    ]
     if not pairs:
         return fallback
     across = np.array(pairs)

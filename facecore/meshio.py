@@ -181,7 +181,7 @@ class _AssetFinder(Mapping):
     def find(self, name: str) -> Path | None:
         """The file ``name`` (as an MTL or glTF writes it) stands for, or None."""
         while (options := _MAP_OPTIONS.match(name)) and options.end() > 0:
-            name = name[options.end():]
+            name = name[options.end() :]
         name = name.replace("\\", "/").strip().strip('"')
         if not name:
             return None
@@ -325,8 +325,12 @@ def _pack(images: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         factor *= 2
     atlas = np.zeros((height, width, 3), np.uint8)
     for (top, left), (rows, columns), image in zip(corners, sizes, scaled):
-        atlas[top : top + rows, left : left + columns] = np.pad(image, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
-    boxes = np.column_stack([corners[:, 1] + pad, corners[:, 0] + pad, sizes[:, 1] - 2 * pad, sizes[:, 0] - 2 * pad])
+        atlas[top : top + rows, left : left + columns] = np.pad(
+            image, ((pad, pad), (pad, pad), (0, 0)), mode="edge"
+        )
+    boxes = np.column_stack(
+        [corners[:, 1] + pad, corners[:, 0] + pad, sizes[:, 1] - 2 * pad, sizes[:, 0] - 2 * pad]
+    )
     return atlas, boxes
 
 
@@ -371,10 +375,14 @@ def _vertex_colours(parts: list[_Part]) -> np.ndarray | None:
     flat = {tuple(part.flat_colour) for part in parts}
     if all(part.colours is None for part in parts) and len(flat) <= 1:
         return None
-    return np.vstack([
-        part.colours if part.colours is not None else np.broadcast_to(part.flat_colour, (len(part.vertices), 3))
-        for part in parts
-    ])
+    return np.vstack(
+        [
+            part.colours
+            if part.colours is not None
+            else np.broadcast_to(part.flat_colour, (len(part.vertices), 3))
+            for part in parts
+        ]
+    )
 
 
 _FIRST_VERTEX = re.compile(rb"^v[ \t]+(.*)$", re.MULTILINE)
@@ -442,8 +450,12 @@ def load_face(path: str | os.PathLike) -> Face:
     parts = _parts(loaded, path)
     for part in parts:
         triangles = part.faces
-        if triangles.size and (triangles.ndim != 2 or triangles.shape[1] != 3 or triangles.min() < 0
-                               or triangles.max() >= len(part.vertices)):
+        if triangles.size and (
+            triangles.ndim != 2
+            or triangles.shape[1] != 3
+            or triangles.min() < 0
+            or triangles.max() >= len(part.vertices)
+        ):
             raise MeshFileError("has faces that are not valid triangles of its vertices", path)
     offsets = np.cumsum([0] + [len(part.vertices) for part in parts])
     vertices = np.vstack([part.vertices for part in parts])
@@ -456,7 +468,9 @@ def load_face(path: str | os.PathLike) -> Face:
     for part in parts:
         if part.uv is not None and not np.isfinite(part.uv).all():
             raise NonFiniteError("texture coordinates contain NaN or infinity", path)
-    normals = np.vstack([part.normals for part in parts]) if all(p.normals is not None for p in parts) else None
+    normals = (
+        np.vstack([part.normals for part in parts]) if all(p.normals is not None for p in parts) else None
+    )
     if any(part.image is not None and part.uv is not None for part in parts):
         texture, uv = _atlas(parts)
         colours = None
@@ -542,8 +556,12 @@ def png_bytes(image: np.ndarray, level: int = PNG_LEVEL) -> bytes:
     rows[:, 1:] = image.reshape(height, 3 * width)
     header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
     return b"".join(
-        [b"\x89PNG\r\n\x1a\n", _png_chunk(b"IHDR", header),
-         _png_chunk(b"IDAT", _deflate(rows.data, level)), _png_chunk(b"IEND", b"")]
+        [
+            b"\x89PNG\r\n\x1a\n",
+            _png_chunk(b"IHDR", header),
+            _png_chunk(b"IDAT", _deflate(rows.data, level)),
+            _png_chunk(b"IEND", b""),
+        ]
     )
 
 
@@ -662,8 +680,14 @@ def _bake(colours: np.ndarray, faces: np.ndarray, shape: tuple[int, int]) -> np.
     return np.clip(np.round(image.reshape(rows * BAKE_CELL, columns * BAKE_CELL, 3)), 0, 255).astype(np.uint8)
 
 
-def _topology(faces: np.ndarray, uv: np.ndarray | None, baked: bool, position: np.ndarray | None,
-              group: np.ndarray | None, count: int) -> _Topology:
+def _topology(
+    faces: np.ndarray,
+    uv: np.ndarray | None,
+    baked: bool,
+    position: np.ndarray | None,
+    group: np.ndarray | None,
+    count: int,
+) -> _Topology:
     """The export's topology-only part, cached by content: it is the same for every face of a mesh."""
     faces = np.ascontiguousarray(faces, np.int64)
     digest = hashlib.blake2b(faces.data, digest_size=16)
@@ -684,11 +708,16 @@ def _topology(faces: np.ndarray, uv: np.ndarray | None, baked: bool, position: n
         bake, shape = _bake_layout(len(faces)) if baked else (None, (0, 0))
         if uv is not None:
             corners = np.stack([on_v, faces, on_vn], axis=2) + 1
-            text = _rows("vt %.10f %.10f\n", np.ascontiguousarray(uv, np.float64)) + "s 1\n" + \
-                _rows("f %d/%d/%d %d/%d/%d %d/%d/%d\n", corners)
+            text = (
+                _rows("vt %.10f %.10f\n", np.ascontiguousarray(uv, np.float64))
+                + "s 1\n"
+                + _rows("f %d/%d/%d %d/%d/%d %d/%d/%d\n", corners)
+            )
         elif baked:
             corners = np.stack([on_v, np.arange(faces.size).reshape(-1, 3), on_vn], axis=2) + 1
-            text = _rows("vt %.10f %.10f\n", bake) + "s 1\n" + _rows("f %d/%d/%d %d/%d/%d %d/%d/%d\n", corners)
+            text = (
+                _rows("vt %.10f %.10f\n", bake) + "s 1\n" + _rows("f %d/%d/%d %d/%d/%d %d/%d/%d\n", corners)
+            )
         else:
             text = "s 1\n" + _rows("f %d//%d %d//%d %d//%d\n", np.stack([on_v, on_vn], axis=2) + 1)
         topology = _Topology(text.encode(), written, grouped, VertexNormals(on_vn, groups), bake, shape)
@@ -722,7 +751,9 @@ def _obj_files(face: Face, path: Path, png_level: int, scale: float = 1.0) -> di
     if baked:
         colours = np.asarray(face.vertex_colors, np.float64)[:, :3] / 255.0
         colours = colours if topology.written is None else colours[topology.written]
-        lines.append(_rows("v %.10f %.10f %.10f %.10f %.10f %.10f\n", np.hstack([written * scale, colours])).encode())
+        lines.append(
+            _rows("v %.10f %.10f %.10f %.10f %.10f %.10f\n", np.hstack([written * scale, colours])).encode()
+        )
     else:
         lines.append(_rows("v %.10f %.10f %.10f\n", written * scale).encode())
     normals = topology.normals(vertices if topology.grouped is None else vertices[topology.grouped])
@@ -730,13 +761,19 @@ def _obj_files(face: Face, path: Path, png_level: int, scale: float = 1.0) -> di
     lines.append(topology.lines)
     files = {path: b"".join(lines)}
     if material is not None:
-        texture = face.texture if textured else _bake(np.asarray(face.vertex_colors)[:, :3], face.faces, topology.bake_shape)
+        texture = (
+            face.texture
+            if textured
+            else _bake(np.asarray(face.vertex_colors)[:, :3], face.faces, topology.bake_shape)
+        )
         files[path.with_suffix(".mtl")] = _material_text(header, material, stem)
         files[path.with_suffix(".png")] = png_bytes(texture, png_level)
     return files
 
 
-def save_obj(face: Face, path: str | os.PathLike, *, png_level: int = PNG_LEVEL, scale: float = 1.0) -> list[Path]:
+def save_obj(
+    face: Face, path: str | os.PathLike, *, png_level: int = PNG_LEVEL, scale: float = 1.0
+) -> list[Path]:
     """Write a face as OBJ, plus an MTL and a PNG beside it when it is coloured.
 
     The OBJ opens as one smooth mesh in Blender and game engines: each distinct position is one

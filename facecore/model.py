@@ -6,14 +6,15 @@ keyed by a hash of everything it is built from; a stale or corrupt cache file is
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import time
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import platformdirs
@@ -26,8 +27,8 @@ from .errors import ModelError
 from .gradients import GeometryFeatures, RestFrames, vertex_face_incidence
 from .meshio import atomic_file
 from .reference import Reference, load_reference
-from .solve import PoissonSolver
 from .skin import SKIN_GENERATOR, dataset_tones, texture_seed
+from .solve import PoissonSolver
 from .spaces import PCASpace, fit_pca
 from .texture import TexelMap, TextureSpace, fit_texture_space, split_texture
 
@@ -58,7 +59,9 @@ def triangle_laplacian(faces: np.ndarray) -> sp.csr_matrix:
     incidence = vertex_face_incidence(faces, int(np.max(faces)) + 1)
     shared = (incidence.T @ incidence).tocoo()
     edge = shared.data == 2
-    adjacency = sp.csr_matrix((np.ones(int(edge.sum())), (shared.row[edge], shared.col[edge])), shape=(count, count))
+    adjacency = sp.csr_matrix(
+        (np.ones(int(edge.sum())), (shared.row[edge], shared.col[edge])), shape=(count, count)
+    )
     return (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
 
 
@@ -446,8 +449,6 @@ def load_model(
         started = time.perf_counter()
         model = build_model(n_faces, faces_dir=faces_dir, progress=progress)
         object.__setattr__(model, "build_seconds", time.perf_counter() - started)
-    try:
+    with contextlib.suppress(OSError):  # An unwritable cache folder costs a rebuild next time.
         save_model(model, target)
-    except OSError:
-        pass  # An unwritable cache folder costs a rebuild next time, nothing else.
     return model

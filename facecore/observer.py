@@ -1,7 +1,7 @@
 """The network observer's answers: questions put to face descriptors, whoever computed them.
 
 A face-recognition network maps a face (its render) to a descriptor, a point in a space where
-faces of one person lie close together. Given the descriptors (``app.recognition`` computes
+faces of one person lie close together. Given the descriptors (``embody.recognition`` computes
 them with dlib's ResNet; this module is pure numpy), the network answers the evaluation's
 questions by nearness:
 
@@ -27,7 +27,7 @@ from .evaluate import DEFAULT_QUESTIONNAIRES, draw_trials, pick_highest, trial_c
 
 
 class Describer(Protocol):
-    """What ``evaluate(..., network=)`` needs of a network observer (``app.recognition.NetworkObserver``)."""
+    """What ``evaluate(..., network=)`` needs of a network observer (``embody.recognition.NetworkObserver``)."""
 
     def descriptors(self, vertices: np.ndarray, textures=None) -> np.ndarray:
         """Descriptors (N, D) float64 of reference-topology faces (N, n, 3), optionally textured
@@ -99,7 +99,9 @@ def network_recognition_rates(
         raise ParameterError(f"result descriptors {results.shape} do not match the humans' {humans.shape}")
     rng = np.random.default_rng(seed)
     shown = draw_trials(humans.shape[0], results.shape[0], questionnaires, rng)
-    picks = nearest(np.broadcast_to(humans, shown.shape[:-1] + humans.shape[1:]), trial_candidates(results, shown), rng)
+    picks = nearest(
+        np.broadcast_to(humans, shown.shape[:-1] + humans.shape[1:]), trial_candidates(results, shown), rng
+    )
     return (picks == 0).mean(axis=-1)
 
 
@@ -124,7 +126,9 @@ def style_recognition_rates(results: np.ndarray, artistic: np.ndarray, seed: int
     results = _check_descriptors(results, "result descriptors", 5)
     artistic = _check_descriptors(artistic, "artistic descriptors", 2)
     if results.shape[1] != artistic.shape[0] or results.shape[-1] != artistic.shape[1]:
-        raise ParameterError(f"result descriptors {results.shape} do not match the artistic faces' {artistic.shape}")
+        raise ParameterError(
+            f"result descriptors {results.shape} do not match the artistic faces' {artistic.shape}"
+        )
     rng = np.random.default_rng(seed)
     distances = descriptor_distance(results[..., None, :], artistic)  # (M, S, H, T, K)
     picks = pick_highest(-distances, rng)

@@ -31,15 +31,15 @@ and left 10 triangles turned).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 
+from .frames import Frame
 from .gradients import face_normals, vertex_face_incidence
 from .meshio import Face
-from .frames import Frame
 from .registration import WELD_TOLERANCE, safe_barycentric, weld_by_position
 from .texture import synthesise_at_taps
 
@@ -119,12 +119,17 @@ def _turned(moved, rest, faces, rest_cross, t):
     v0 = rest[c, 0] + moved[c, 0] - rest[a, 0] - moved[a, 0]
     v1 = rest[c, 1] + moved[c, 1] - rest[a, 1] - moved[a, 1]
     v2 = rest[c, 2] + moved[c, 2] - rest[a, 2] - moved[a, 2]
-    return ((u1 * v2 - u2 * v1) * rest_cross[t, 0] + (u2 * v0 - u0 * v2) * rest_cross[t, 1]
-            + (u0 * v1 - u1 * v0) * rest_cross[t, 2]) <= 0.0
+    return (
+        (u1 * v2 - u2 * v1) * rest_cross[t, 0]
+        + (u2 * v0 - u0 * v2) * rest_cross[t, 1]
+        + (u0 * v1 - u1 * v0) * rest_cross[t, 2]
+    ) <= 0.0
 
 
 @numba.njit(cache=True)
-def _unfold(moved, rest, faces, rest_cross, guarded, indptr, indices, data, face_indptr, face_indices, rounds):
+def _unfold(
+    moved, rest, faces, rest_cross, guarded, indptr, indices, data, face_indptr, face_indices, rounds
+):
     """Undo turned triangles of ``rest + moved`` in place: their corners take the step matrix's
     mean of their neighbours' displacement, and while any stays turned the relaxed region grows by
     a ring every ``UNFOLD_GROWTH`` rounds. Only triangles touching a relaxed vertex can change, so
@@ -195,8 +200,10 @@ def _averaging(vertices: np.ndarray, faces: np.ndarray, radius: float, rings: in
     itself."""
     count = len(vertices)
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    step = sp.csr_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                         shape=(count, count)) + sp.identity(count, format="csr")
+    step = sp.csr_matrix(
+        (np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+        shape=(count, count),
+    ) + sp.identity(count, format="csr")
     reach = step.copy()
     for _ in range(rings - 1):
         reach = reach @ step
@@ -291,13 +298,14 @@ class OwnMeshTransfer:
     guarded: np.ndarray
     vertex_faces: sp.csr_matrix
     texture: OwnTexture | None = None
-    frame: Frame = Frame()
+    frame: Frame = field(default_factory=Frame)
     welded: np.ndarray | None = None
     rest: np.ndarray | None = None
 
     @classmethod
-    def prepare(cls, mesh: Face, registered: Face, work_size: int | None = None,
-                frame: Frame | None = None) -> "OwnMeshTransfer":
+    def prepare(
+        cls, mesh: Face, registered: Face, work_size: int | None = None, frame: Frame | None = None
+    ) -> OwnMeshTransfer:
         """Build the transfer for an artist mesh and its registration to the reference.
 
         Parameters
@@ -320,13 +328,18 @@ class OwnMeshTransfer:
         # Everything is built on the mesh welded at its seams and expanded back at the end, so the
         # copies of a seam vertex move as one (no crack) and a seam is no border for the smoothing
         # or the parts.
-        welded = weld_by_position(canonical, WELD_TOLERANCE * float(np.linalg.norm(np.ptp(canonical, axis=0))))
+        welded = weld_by_position(
+            canonical, WELD_TOLERANCE * float(np.linalg.norm(np.ptp(canonical, axis=0)))
+        )
         _, first = np.unique(welded, return_index=True)
         count = len(first)
         points = canonical[first]
         all_faces = welded[np.asarray(mesh.faces, np.int64)]
-        proper = (all_faces[:, 0] != all_faces[:, 1]) & (all_faces[:, 1] != all_faces[:, 2]) \
+        proper = (
+            (all_faces[:, 0] != all_faces[:, 1])
+            & (all_faces[:, 1] != all_faces[:, 2])
             & (all_faces[:, 2] != all_faces[:, 0])
+        )
         faces = all_faces[proper]
 
         surface = trimesh.Trimesh(registered.vertices, registered.faces, process=False)
@@ -336,8 +349,10 @@ class OwnMeshTransfer:
         weights = 1.0 - fade * fade * (3.0 - 2.0 * fade)
         rows = np.repeat(np.arange(count), 3)
         corners = registered.faces[triangles]
-        matrix = sp.csr_matrix(((bary * weights[:, None]).ravel(), (rows, corners.ravel())),
-                               shape=(count, len(registered.vertices)))
+        matrix = sp.csr_matrix(
+            ((bary * weights[:, None]).ravel(), (rows, corners.ravel())),
+            shape=(count, len(registered.vertices)),
+        )
 
         labels = _components(faces, count)
         sizes = np.bincount(labels)
@@ -352,8 +367,11 @@ class OwnMeshTransfer:
         free = ~rigid
         smoothing = _smoothing(faces, count, free)
         parts = np.unique(labels[rigid])
-        part_rows = sp.vstack([sp.csr_matrix(matrix[labels == label].mean(axis=0)) for label in parts]).tocsr() \
-            if len(parts) else sp.csr_matrix((0, len(registered.vertices)))
+        part_rows = (
+            sp.vstack([sp.csr_matrix(matrix[labels == label].mean(axis=0)) for label in parts]).tocsr()
+            if len(parts)
+            else sp.csr_matrix((0, len(registered.vertices)))
+        )
         part_of = np.full(count, -1, np.int64)
         part_of[rigid] = np.searchsorted(parts, labels[rigid])
         matrix = sp.diags((~rigid).astype(float)) @ matrix
@@ -362,7 +380,9 @@ class OwnMeshTransfer:
         texture = None
         if work_size is not None and mesh.texture is not None and mesh.uv is not None:
             texture = _own_texture(mesh, reference_uv, weights[welded], work_size)
-        averaging = _averaging(registered.vertices, registered.faces, AVERAGING_RADIUS * diagonal, AVERAGING_RINGS)
+        averaging = _averaging(
+            registered.vertices, registered.faces, AVERAGING_RADIUS * diagonal, AVERAGING_RINGS
+        )
         corner_points = points[faces]
         rest_cross = face_normals(points, faces)
         areas = np.linalg.norm(rest_cross, axis=1)
@@ -370,10 +390,24 @@ class OwnMeshTransfer:
         quality = 2.0 * np.sqrt(3.0) * areas / np.maximum(squares, 1e-300)
         guarded = (areas > UNFOLD_MIN_AREA * np.median(areas)) & (quality > UNFOLD_MIN_QUALITY)
         vertex_faces = vertex_face_incidence(faces, count)
-        return cls(mesh=mesh, averaging=averaging, matrix=matrix.tocsr(), weights=weights[welded],
-                   reference_uv=reference_uv, smoothing=smoothing, part_rows=part_rows, part_of=part_of,
-                   triangles=faces, rest_cross=rest_cross, guarded=guarded, vertex_faces=vertex_faces,
-                   texture=texture, frame=frame, welded=welded, rest=np.ascontiguousarray(points))
+        return cls(
+            mesh=mesh,
+            averaging=averaging,
+            matrix=matrix.tocsr(),
+            weights=weights[welded],
+            reference_uv=reference_uv,
+            smoothing=smoothing,
+            part_rows=part_rows,
+            part_of=part_of,
+            triangles=faces,
+            rest_cross=rest_cross,
+            guarded=guarded,
+            vertex_faces=vertex_faces,
+            texture=texture,
+            frame=frame,
+            welded=welded,
+            rest=np.ascontiguousarray(points),
+        )
 
     def texture_image(self, delta_s: np.ndarray, delta_v: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
         """A new copy (H, W, 3) uint8 of the artist texture with the identity change
@@ -381,8 +415,17 @@ class OwnMeshTransfer:
         own = self.texture
         out = np.array(self.mesh.texture[..., :3], np.uint8, copy=True)
         flat = out.reshape(-1, 3)
-        synthesise_at_taps(own.saturation, own.value, coefficients, own.texels, own.indices, own.weights,
-                           delta_s.ravel(), delta_v.ravel(), flat)
+        synthesise_at_taps(
+            own.saturation,
+            own.value,
+            coefficients,
+            own.texels,
+            own.indices,
+            own.weights,
+            delta_s.ravel(),
+            delta_v.ravel(),
+            flat,
+        )
         return out
 
     def vertices(self, displacement: np.ndarray) -> np.ndarray:
@@ -396,6 +439,17 @@ class OwnMeshTransfer:
             moved[rigid] = (self.part_rows @ averaged)[self.part_of[rigid]]
         step = self.smoothing
         _smooth(step.indptr, step.indices, step.data, moved, np.empty_like(moved), SMOOTHING_STEPS)
-        _unfold(moved, self.rest, self.triangles, self.rest_cross, self.guarded, step.indptr, step.indices, step.data,
-                self.vertex_faces.indptr, self.vertex_faces.indices, UNFOLD_ROUNDS)
+        _unfold(
+            moved,
+            self.rest,
+            self.triangles,
+            self.rest_cross,
+            self.guarded,
+            step.indptr,
+            step.indices,
+            step.data,
+            self.vertex_faces.indptr,
+            self.vertex_faces.indices,
+            UNFOLD_ROUNDS,
+        )
         return self.mesh.vertices + self.frame.vectors_to_own(moved[self.welded])

@@ -1,7 +1,8 @@
 """The reference face: the ICT-FaceKit neutral face area that every space, input and result shares.
 
 The shipped data lives in ``facecore.assets`` (the ``assets/`` folder of the source tree) and is
-read through :mod:`importlib.resources`, so an installed wheel works from any folder.
+read through :mod:`importlib.resources`, so an installed wheel works from any folder; run from a
+source tree without an install, the ``assets/`` folder beside the package is read instead.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import hashlib
 import importlib.resources
 import zipfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -22,9 +24,18 @@ ASSET_PACKAGE = "facecore.assets"
 ICT_ASSET = "ict_face.npz"
 
 
+@functools.cache
+def asset_folder():
+    """The shipped assets: the installed ``facecore.assets``, or a source tree's ``assets/``."""
+    try:
+        return importlib.resources.files(ASSET_PACKAGE)
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[1] / "assets"
+
+
 def asset_path(name: str):
-    """A traversable for a shipped asset file."""
-    return importlib.resources.files(ASSET_PACKAGE).joinpath(name)
+    """A traversable for a shipped asset file (``name`` may hold a sub-folder, ``a/b.ply``)."""
+    return asset_folder().joinpath(*name.split("/"))
 
 
 def split_quads(quads: np.ndarray) -> np.ndarray:

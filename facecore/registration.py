@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -100,7 +101,7 @@ class Registration:
     distances: np.ndarray
     landmark_errors: np.ndarray
     converged: bool
-    frame: Frame = Frame()
+    frame: Frame = field(default_factory=Frame)
     turned: int = 0
 
     @property
@@ -184,7 +185,9 @@ def sidecar_landmarks(mesh_path: str | os.PathLike) -> dict[int, np.ndarray]:
 def write_landmarks(landmarks: dict[int, np.ndarray], path: str | os.PathLike) -> Path:
     """Write a landmark sidecar atomically."""
     path = Path(path)
-    text = json.dumps({"ibug68": {str(k): [float(c) for c in v] for k, v in sorted(landmarks.items())}}, indent=1)
+    text = json.dumps(
+        {"ibug68": {str(k): [float(c) for c in v] for k, v in sorted(landmarks.items())}}, indent=1
+    )
     with atomic_file(path) as stream:
         stream.write(text.encode())
     return path
@@ -192,7 +195,9 @@ def write_landmarks(landmarks: dict[int, np.ndarray], path: str | os.PathLike) -
 
 def _check_landmark_shape(landmarks: dict[int, np.ndarray], path) -> None:
     if len(landmarks) < MIN_LANDMARKS:
-        raise LandmarkError(f"{len(landmarks)} landmarks given; registration needs at least {MIN_LANDMARKS}", path)
+        raise LandmarkError(
+            f"{len(landmarks)} landmarks given; registration needs at least {MIN_LANDMARKS}", path
+        )
     points = np.array(list(landmarks.values()))
     centred = points - points.mean(axis=0)
     singular = np.linalg.svd(centred, compute_uv=False)
@@ -200,7 +205,7 @@ def _check_landmark_shape(landmarks: dict[int, np.ndarray], path) -> None:
         raise LandmarkError("landmarks are (nearly) collinear; they cannot fix an orientation", path)
 
 
-def _check_landmarks_on(surface: "_Surface", points: np.ndarray, indices: np.ndarray, path) -> None:
+def _check_landmarks_on(surface: _Surface, points: np.ndarray, indices: np.ndarray, path) -> None:
     _, distance, _ = surface.closest(points)
     far = np.flatnonzero(distance > 0.05 * surface.size)
     if len(far):
@@ -251,16 +256,21 @@ def _check_mesh(face: Face, path) -> np.ndarray:
     if len(face.vertices) < 50 or len(face.faces) < 50:
         raise RegistrationError(f"mesh has only {len(face.vertices)} vertices; too small to be a face", path)
     corners = face.vertices[face.faces]
-    areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    areas = 0.5 * np.linalg.norm(
+        np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
+    )
     if not (areas > 0).any():
         raise RegistrationError("mesh is degenerate (no triangle has an area)", path)
     # Non-manifold edges are counted before welding: welded, two layers that merely touch (a
     # lid on an eyeball, a collar on a neck) would count, and they do not hinder the fit.
-    edges = np.sort(np.concatenate([face.faces[:, [0, 1]], face.faces[:, [1, 2]], face.faces[:, [2, 0]]]), axis=1)
+    edges = np.sort(
+        np.concatenate([face.faces[:, [0, 1]], face.faces[:, [1, 2]], face.faces[:, [2, 0]]]), axis=1
+    )
     _, counts = np.unique(edges[:, 0] * len(face.vertices) + edges[:, 1], return_counts=True)
     if (counts > 2).mean() > NON_MANIFOLD_SHARE:
         raise RegistrationError(
-            f"mesh is non-manifold: {int((counts > 2).sum())} edges are shared by more than two triangles", path
+            f"mesh is non-manifold: {int((counts > 2).sum())} edges are shared by more than two triangles",
+            path,
         )
     welded = weld_by_position(face.vertices, WELD_TOLERANCE * face.diagonal)
     faces = welded[face.faces]
@@ -281,7 +291,7 @@ def _check_mesh(face: Face, path) -> np.ndarray:
     return labels
 
 
-def _face_triangles(parts: np.ndarray, surface: "_Surface", points: np.ndarray) -> np.ndarray:
+def _face_triangles(parts: np.ndarray, surface: _Surface, points: np.ndarray) -> np.ndarray:
     """The triangles of the parts (``_check_mesh``) the landmarks lie on, which the fit is pulled
     to: a hat, hair cards or eyeballs apart from the face surface would otherwise catch it."""
     _, _, triangles = surface.closest(points)
@@ -303,7 +313,9 @@ class _Surface:
         self.mesh = mesh
         corners = mesh.vertices[mesh.faces]
         midpoints = 0.5 * (corners + np.roll(corners, -1, axis=1))
-        self.samples = np.concatenate([corners.mean(axis=1)[:, None], midpoints, corners], axis=1).reshape(-1, 3)
+        self.samples = np.concatenate([corners.mean(axis=1)[:, None], midpoints, corners], axis=1).reshape(
+            -1, 3
+        )
         self.normals = np.repeat(mesh.face_normals, 7, axis=0)
         self.tree = cKDTree(self.samples)
         self.size = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
@@ -372,14 +384,18 @@ class NonRigidFit:
         width = np.ptp(reference.vertices[:, 0])
         inner_marks = cKDTree(reference.vertices[reference.landmarks[17:]])
         self.inner = inner_marks.query(reference.vertices)[0] < INNER_REACH * width
-        self.ring_mean = (sp.diags(1.0 / np.asarray(self.adjacency.sum(axis=1)).ravel()) @ self.adjacency).tocsr()
+        self.ring_mean = (
+            sp.diags(1.0 / np.asarray(self.adjacency.sum(axis=1)).ravel()) @ self.adjacency
+        ).tocsr()
         self.edge_length = float(surface.edges_unique_length.mean())
         self.vertex_normals = VertexNormals(reference.faces, count)
         self.cores, self.protruding = _protrusions(reference)
         # The border of the face area has no input beyond it to be pulled by: a whole head's
         # scalp and neck would drag it outwards.
         border = np.zeros(count, bool)
-        border[surface.edges[trimesh.grouping.group_rows(surface.edges_sorted, require_count=1)].ravel()] = True
+        border[surface.edges[trimesh.grouping.group_rows(surface.edges_sorted, require_count=1)].ravel()] = (
+            True
+        )
         for _ in range(BORDER_RINGS):
             border |= (self.adjacency @ border.astype(float)) > 0
         self.protruding &= ~border
@@ -415,7 +431,13 @@ class NonRigidFit:
                 current_normals = self.vertex_normals(current)
                 system.correspond(current, current_normals, tree, samples, normals, reach)
                 system.pull_uncovered(
-                    current, current_normals, near_points, near_normals, self.protruding, COVER_EDGES * edge, reach
+                    current,
+                    current_normals,
+                    near_points,
+                    near_normals,
+                    self.protruding,
+                    COVER_EDGES * edge,
+                    reach,
                 )
                 updated = start + system.solve(stiff, factor, start, current - start)
                 step = float(np.sqrt(((updated - current) ** 2).sum(axis=1).mean()))
@@ -514,7 +536,9 @@ class _PlaneSystem:
         distance, nearest = cKDTree(current).query(points, distance_upper_bound=reach)
         use = np.isfinite(distance) & (distance > cover)
         use[use] &= pullable[nearest[use]]
-        use[use] &= np.einsum("ij,ij->i", point_normals[use], current_normals[nearest[use]]) > REJECT_ANGLE_COS
+        use[use] &= (
+            np.einsum("ij,ij->i", point_normals[use], current_normals[nearest[use]]) > REJECT_ANGLE_COS
+        )
         vertex = nearest[use]
         if not len(vertex):
             return
@@ -527,7 +551,9 @@ class _PlaneSystem:
 
     def _apply(self, stiff, u):
         along = self.along * np.einsum("ij,ij->i", self.normal, u)
-        return stiff @ u + (self.isotropic[:, None] + self.landmark_weights) * u + along[:, None] * self.normal
+        return (
+            stiff @ u + (self.isotropic[:, None] + self.landmark_weights) * u + along[:, None] * self.normal
+        )
 
     def solve(self, stiff, factor, start, guess):
         """The displacement u from ``start`` minimising the energy, from ``guess``, by
@@ -649,7 +675,11 @@ def register(
         progress(0.88, "undoing folds")
     fitted, turned, left = fit.untangle(start, fitted)
     closest, distance, nearest = surface.closest(fitted)
-    _check_fit(left, float((distance[fit.inner] > UNCOVERED_DISTANCE * np.linalg.norm(np.ptp(fitted, axis=0))).mean()), label)
+    _check_fit(
+        left,
+        float((distance[fit.inner] > UNCOVERED_DISTANCE * np.linalg.norm(np.ptp(fitted, axis=0))).mean()),
+        label,
+    )
     barycentric = safe_barycentric(mesh.triangles[nearest], closest)
     near = distance < 0.02 * surface.size
     fitted = _snap_without_folds(fitted, closest, near, reference.faces)
@@ -659,8 +689,17 @@ def register(
     texture = transfer_texture(canonical, mesh, nearest, barycentric)
     registered = Face(fitted, reference.faces, reference.uv, texture, name=face.name)
     errors = np.linalg.norm(fitted[vertices] - points, axis=1)
-    return Registration(registered, face, np.where(near, kept[nearest], -1), barycentric, distance, errors, converged,
-                        frame, turned)
+    return Registration(
+        registered,
+        face,
+        np.where(near, kept[nearest], -1),
+        barycentric,
+        distance,
+        errors,
+        converged,
+        frame,
+        turned,
+    )
 
 
 def check_registrable(face: Face, reference: Reference, *, landmarks=None, path=None) -> None:
@@ -703,7 +742,9 @@ def _passed_through(face: Face, reference: Reference) -> Registration:
     slot[reference.faces.ravel()] = np.tile(np.arange(3), reference.n_faces)
     barycentric = np.zeros((reference.n_vertices, 3))
     barycentric[np.arange(reference.n_vertices), slot] = 1.0
-    return Registration(canonical, face, corner, barycentric, np.zeros(reference.n_vertices), np.zeros(0), True, frame)
+    return Registration(
+        canonical, face, corner, barycentric, np.zeros(reference.n_vertices), np.zeros(0), True, frame
+    )
 
 
 def canonical_face(face: Face, reference: Reference) -> Face:
@@ -711,10 +752,78 @@ def canonical_face(face: Face, reference: Reference) -> Face:
     return _passed_through(face, reference).face
 
 
-MIRRORED_LANDMARKS = np.array([
-    16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17,
-    27, 28, 29, 30, 35, 34, 33, 32, 31, 45, 44, 43, 42, 47, 46, 39, 38, 37, 36, 41, 40,
-    54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55, 64, 63, 62, 61, 60, 67, 66, 65])
+MIRRORED_LANDMARKS = np.array(
+    [
+        16,
+        15,
+        14,
+        13,
+        12,
+        11,
+        10,
+        9,
+        8,
+        7,
+        6,
+        5,
+        4,
+        3,
+        2,
+        1,
+        0,
+        26,
+        25,
+        24,
+        23,
+        22,
+        21,
+        20,
+        19,
+        18,
+        17,
+        27,
+        28,
+        29,
+        30,
+        35,
+        34,
+        33,
+        32,
+        31,
+        45,
+        44,
+        43,
+        42,
+        47,
+        46,
+        39,
+        38,
+        37,
+        36,
+        41,
+        40,
+        54,
+        53,
+        52,
+        51,
+        50,
+        49,
+        48,
+        59,
+        58,
+        57,
+        56,
+        55,
+        64,
+        63,
+        62,
+        61,
+        60,
+        67,
+        66,
+        65,
+    ]
+)
 """iBUG-68 index of each landmark's mirror image (left and right swapped)."""
 
 
@@ -765,7 +874,9 @@ UNTANGLE_GROWTH = 10
 FOLD_RINGS = 1
 
 
-def folded_triangles(vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix, ring_mean: sp.csr_matrix) -> np.ndarray:
+def folded_triangles(
+    vertices: np.ndarray, faces: np.ndarray, incidence: sp.csr_matrix, ring_mean: sp.csr_matrix
+) -> np.ndarray:
     """Triangles folded over against the surface around them, (m,) bool.
 
     ``incidence`` is the (n, m) vertex–triangle incidence (``gradients.vertex_face_incidence``),
@@ -811,7 +922,9 @@ def _check_fit(left: float, uncovered: float, path) -> None:
         )
 
 
-def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def _snap_without_folds(
+    fitted: np.ndarray, closest: np.ndarray, near: np.ndarray, faces: np.ndarray
+) -> np.ndarray:
     """Move vertices onto their closest surface points, except where that would fold a triangle
     over (closest points are not one-to-one in narrow concave places such as nostrils)."""
     before = face_normals(fitted, faces)
@@ -825,7 +938,9 @@ def _snap_without_folds(fitted: np.ndarray, closest: np.ndarray, near: np.ndarra
     return np.where(snapped[:, None], closest, fitted)
 
 
-def transfer_texture(face: Face, mesh: trimesh.Trimesh, triangles: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:
+def transfer_texture(
+    face: Face, mesh: trimesh.Trimesh, triangles: np.ndarray, barycentric: np.ndarray
+) -> np.ndarray | None:
     """The input's colour in the reference UV layout (1024², padded), through the correspondence.
 
     Each reference vertex knows its point on the input (triangle, barycentric). Vertex colours
@@ -855,11 +970,13 @@ def transfer_texture(face: Face, mesh: trimesh.Trimesh, triangles: np.ndarray, b
         r1, c1 = np.minimum(r0 + 1, height - 1), np.minimum(c0 + 1, width - 1)
         fr, fc = (rows - r0)[:, None], (cols - c0)[:, None]
         image = face.texture[..., :3].astype(np.float32)
-        colours = (
-            (1 - fr) * ((1 - fc) * image[r0, c0] + fc * image[r0, c1]) + fr * ((1 - fc) * image[r1, c0] + fc * image[r1, c1])
+        colours = (1 - fr) * ((1 - fc) * image[r0, c0] + fc * image[r0, c1]) + fr * (
+            (1 - fc) * image[r1, c0] + fc * image[r1, c1]
         )
     elif face.vertex_colors is not None:
-        per_vertex = np.einsum("nk,nkc->nc", barycentric, face.vertex_colors[corners][..., :3].astype(np.float32))
+        per_vertex = np.einsum(
+            "nk,nkc->nc", barycentric, face.vertex_colors[corners][..., :3].astype(np.float32)
+        )
         colours = layout.interpolate(per_vertex)
     else:
         return None

@@ -73,8 +73,15 @@ def _polar_one(f, rotation, stretch6):
             det = a * c00 + b * c01 + c * c02
             norm_x = a * a + b * b + c * c + d * d + e * e + g_ * g_ + h * h + i_ * i_ + j * j
             norm_c = (
-                c00 * c00 + c01 * c01 + c02 * c02 + c10 * c10 + c11 * c11
-                + c12 * c12 + c20 * c20 + c21 * c21 + c22 * c22
+                c00 * c00
+                + c01 * c01
+                + c02 * c02
+                + c10 * c10
+                + c11 * c11
+                + c12 * c12
+                + c20 * c20
+                + c21 * c21
+                + c22 * c22
             ) / (det * det)
             gamma = np.sqrt(np.sqrt(norm_c / norm_x))
             p = 0.5 * gamma
@@ -83,8 +90,15 @@ def _polar_one(f, rotation, stretch6):
             nd, ne, ng = p * d + q * c10, p * e + q * c11, p * g_ + q * c12
             nh, ni, nj = p * h + q * c20, p * i_ + q * c21, p * j + q * c22
             change = (
-                (na - a) ** 2 + (nb - b) ** 2 + (nc - c) ** 2 + (nd - d) ** 2 + (ne - e) ** 2
-                + (ng - g_) ** 2 + (nh - h) ** 2 + (ni - i_) ** 2 + (nj - j) ** 2
+                (na - a) ** 2
+                + (nb - b) ** 2
+                + (nc - c) ** 2
+                + (nd - d) ** 2
+                + (ne - e) ** 2
+                + (ng - g_) ** 2
+                + (nh - h) ** 2
+                + (ni - i_) ** 2
+                + (nj - j) ** 2
             )
             a, b, c, d, e, g_, h, i_, j = na, nb, nc, nd, ne, ng, nh, ni, nj
             if change < 1e-28:
@@ -185,10 +199,38 @@ which is several times faster than sin and cos and covers almost every triangle 
 def _rodrigues_coefficients(x):
     """sin θ / θ and (1 − cos θ) / θ² for x = θ²."""
     if x < _SERIES_LIMIT2:
-        a = 1.0 + x * (-1.0 / 6 + x * (1.0 / 120 + x * (-1.0 / 5040 + x * (1.0 / 362880 + x * (
-            -1.0 / 39916800 + x * (1.0 / 6227020800 + x * (-1.0 / 1307674368000)))))))
-        b = 0.5 + x * (-1.0 / 24 + x * (1.0 / 720 + x * (-1.0 / 40320 + x * (1.0 / 3628800 + x * (
-            -1.0 / 479001600 + x * (1.0 / 87178291200 + x * (-1.0 / 20922789888000)))))))
+        a = 1.0 + x * (
+            -1.0 / 6
+            + x
+            * (
+                1.0 / 120
+                + x
+                * (
+                    -1.0 / 5040
+                    + x
+                    * (
+                        1.0 / 362880
+                        + x * (-1.0 / 39916800 + x * (1.0 / 6227020800 + x * (-1.0 / 1307674368000)))
+                    )
+                )
+            )
+        )
+        b = 0.5 + x * (
+            -1.0 / 24
+            + x
+            * (
+                1.0 / 720
+                + x
+                * (
+                    -1.0 / 40320
+                    + x
+                    * (
+                        1.0 / 3628800
+                        + x * (-1.0 / 479001600 + x * (1.0 / 87178291200 + x * (-1.0 / 20922789888000)))
+                    )
+                )
+            )
+        )
         return a, b
     angle = np.sqrt(x)
     return np.sin(angle) / angle, (1.0 - np.cos(angle)) / x
@@ -237,9 +279,17 @@ def _rotated_stretch(wx, wy, wz, sxx, syy, szz, sxy, sxz, syz):
     r01, r10 = b * wx * wy - a * wz, b * wx * wy + a * wz
     r02, r20 = b * wx * wz + a * wy, b * wx * wz - a * wy
     r12, r21 = b * wy * wz - a * wx, b * wy * wz + a * wx
-    return (r00 * sxx + r01 * sxy + r02 * sxz, r00 * sxy + r01 * syy + r02 * syz, r00 * sxz + r01 * syz + r02 * szz,
-            r10 * sxx + r11 * sxy + r12 * sxz, r10 * sxy + r11 * syy + r12 * syz, r10 * sxz + r11 * syz + r12 * szz,
-            r20 * sxx + r21 * sxy + r22 * sxz, r20 * sxy + r21 * syy + r22 * syz, r20 * sxz + r21 * syz + r22 * szz)
+    return (
+        r00 * sxx + r01 * sxy + r02 * sxz,
+        r00 * sxy + r01 * syy + r02 * syz,
+        r00 * sxz + r01 * syz + r02 * szz,
+        r10 * sxx + r11 * sxy + r12 * sxz,
+        r10 * sxy + r11 * syy + r12 * syz,
+        r10 * sxz + r11 * syz + r12 * szz,
+        r20 * sxx + r21 * sxy + r22 * sxz,
+        r20 * sxy + r21 * syy + r22 * syz,
+        r20 * sxz + r21 * syz + r22 * szz,
+    )
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -256,8 +306,17 @@ def compose_gradients(rotvecs, stretches, out):
     out : (T, 3, 3) float64
     """
     for t in range(rotvecs.shape[0]):
-        m = _rotated_stretch(rotvecs[t, 0], rotvecs[t, 1], rotvecs[t, 2], stretches[t, 0], stretches[t, 1],
-                             stretches[t, 2], stretches[t, 3], stretches[t, 4], stretches[t, 5])
+        m = _rotated_stretch(
+            rotvecs[t, 0],
+            rotvecs[t, 1],
+            rotvecs[t, 2],
+            stretches[t, 0],
+            stretches[t, 1],
+            stretches[t, 2],
+            stretches[t, 3],
+            stretches[t, 4],
+            stretches[t, 5],
+        )
         for i in range(3):
             for j in range(3):
                 out[t, i, j] = m[3 * i + j]
@@ -276,8 +335,17 @@ def symmetric_to_matrix(stretches: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True, inline="always")
 def _scaled_gradient(s, wx, wy, wz, sxx, syy, szz, sxy, sxz, syz):
     """exp(s ω) · (I + s (S − I)) as nine numbers, row by row."""
-    return _rotated_stretch(s * wx, s * wy, s * wz, 1.0 + s * (sxx - 1.0), 1.0 + s * (syy - 1.0),
-                            1.0 + s * (szz - 1.0), s * sxy, s * sxz, s * syz)
+    return _rotated_stretch(
+        s * wx,
+        s * wy,
+        s * wz,
+        1.0 + s * (sxx - 1.0),
+        1.0 + s * (syy - 1.0),
+        1.0 + s * (szz - 1.0),
+        s * sxy,
+        s * sxz,
+        s * syz,
+    )
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -308,12 +376,24 @@ def imprint_gradients(t, rotvecs, stretches, gains, base, base_change, full_both
                 for j in range(3):
                     out[k, i, j] = full_both[k, i, j]
             continue
-        h = _scaled_gradient(a, rotvecs[k, 0], rotvecs[k, 1], rotvecs[k, 2], stretches[k, 0], stretches[k, 1],
-                             stretches[k, 2], stretches[k, 3], stretches[k, 4], stretches[k, 5])
+        h = _scaled_gradient(
+            a,
+            rotvecs[k, 0],
+            rotvecs[k, 1],
+            rotvecs[k, 2],
+            stretches[k, 0],
+            stretches[k, 1],
+            stretches[k, 2],
+            stretches[k, 3],
+            stretches[k, 4],
+            stretches[k, 5],
+        )
         for i in range(3):
             h0, h1, h2 = h[3 * i], h[3 * i + 1], h[3 * i + 2]
             for j in range(3):
-                out[k, i, j] = (h0 * (base[k, 0, j] + a * base_change[k, 0, j])
-                                + h1 * (base[k, 1, j] + a * base_change[k, 1, j])
-                                + h2 * (base[k, 2, j] + a * base_change[k, 2, j]))
+                out[k, i, j] = (
+                    h0 * (base[k, 0, j] + a * base_change[k, 0, j])
+                    + h1 * (base[k, 1, j] + a * base_change[k, 1, j])
+                    + h2 * (base[k, 2, j] + a * base_change[k, 2, j])
+                )
     return out

@@ -49,7 +49,7 @@ class SkinTraits:
     pore_noise: float
 
     @classmethod
-    def draw(cls, rng: np.random.Generator) -> "SkinTraits":
+    def draw(cls, rng: np.random.Generator) -> SkinTraits:
         lightness = rng.uniform(32.0, 82.0)
         # Measured skin colour: darker skin is redder relative to its yellowness, not more saturated.
         return cls(
@@ -110,12 +110,16 @@ def _noise(texel_map: TexelMap, rng: np.random.Generator, scale_uv: float) -> np
     """Smooth unit-variance noise at a feature size of ``scale_uv`` (fraction of the UV tile)."""
     import scipy.ndimage as ndi  # imported by what makes skins, not at every start
 
-    field = ndi.gaussian_filter(rng.standard_normal((texel_map.size, texel_map.size)), scale_uv * texel_map.size)
+    field = ndi.gaussian_filter(
+        rng.standard_normal((texel_map.size, texel_map.size)), scale_uv * texel_map.size
+    )
     field = field.ravel()[texel_map.texels]
     return (field - field.mean()) / max(field.std(), 1e-12)
 
 
-def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMap, seed) -> tuple[np.ndarray, SkinTraits]:
+def skin_colours(
+    vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMap, seed
+) -> tuple[np.ndarray, SkinTraits]:
     """Generate one skin texture for a face, at the layout's masked texels.
 
     Parameters
@@ -160,7 +164,9 @@ def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMa
     ]
     for centre, radius in regions:
         lightness += rng.normal(0.0, 2.5) * _blob(points, centre, radius * unit)
-    lightness += 0.6 * _noise(texel_map, rng, 0.1) - 1.5 * _smoothstep(9.0 * unit, 3.0 * unit, marks[30][2] - points[:, 2])
+    lightness += 0.6 * _noise(texel_map, rng, 0.1) - 1.5 * _smoothstep(
+        9.0 * unit, 3.0 * unit, marks[30][2] - points[:, 2]
+    )
     for cheek in (marks[[2, 31, 40]].mean(axis=0), marks[[14, 35, 47]].mean(axis=0)):
         chroma_a += traits.cheek_redness * _blob(points, cheek, 1.6 * unit)
     chroma_a += traits.nose_redness * _blob(points, marks[30], 1.0 * unit)
@@ -193,7 +199,9 @@ def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMa
     if traits.beard > 0:
         below_nose = _smoothstep(marks[33][1] + 0.1 * unit, marks[33][1] - 0.6 * unit, points[:, 1])
         near_jaw = _smoothstep(3.2 * unit, 1.0 * unit, _segment_distance(points, marks[JAW]))
-        around_mouth = _smoothstep(2.8 * unit, 1.6 * unit, np.linalg.norm(points - marks[[48, 54, 57]].mean(axis=0), axis=1))
+        around_mouth = _smoothstep(
+            2.8 * unit, 1.6 * unit, np.linalg.norm(points - marks[[48, 54, 57]].mean(axis=0), axis=1)
+        )
         front = _smoothstep(marks[30][2] - 9.0 * unit, marks[30][2] - 5.0 * unit, points[:, 2])
         stubble = np.clip(0.7 + 0.3 * _noise(texel_map, rng, 0.002), 0, 1)
         region = below_nose * np.maximum(near_jaw, around_mouth) * front * (1 - lips) * stubble
@@ -220,7 +228,9 @@ def skin_colours(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMa
     return np.clip(lab2rgb(lab[:, None, :])[:, 0, :], 0.0, 1.0), traits
 
 
-def skin_texture(vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMap, seed) -> tuple[np.ndarray, SkinTraits]:
+def skin_texture(
+    vertices: np.ndarray, landmarks: np.ndarray, texel_map: TexelMap, seed
+) -> tuple[np.ndarray, SkinTraits]:
     """:func:`skin_colours` as an sRGB image (size, size, 3) uint8, padded outside the layout."""
     colours, traits = skin_colours(vertices, landmarks, texel_map, seed)
     image = texel_map.to_image(np.round(colours * 255).astype(np.uint8))

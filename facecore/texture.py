@@ -97,7 +97,7 @@ class TexelMap:
     faces: np.ndarray
 
     @classmethod
-    def of(cls, uv: np.ndarray, faces: np.ndarray, size: int) -> "TexelMap":
+    def of(cls, uv: np.ndarray, faces: np.ndarray, size: int) -> TexelMap:
         """Rasterise a UV layout (n, 2) with triangles (T, 3) at ``size × size``."""
         pixel_uv = np.empty_like(np.asarray(uv, np.float64))
         pixel_uv[:, 0] = uv[:, 0] * size - 0.5
@@ -270,7 +270,9 @@ class GradientDomain:
 
     def integrate(self, gradients: np.ndarray) -> np.ndarray:
         """Masked texel values (M, C) whose differences best match ``gradients`` (E, C)."""
-        rhs = np.ascontiguousarray(self._transpose @ np.asarray(gradients, np.float64).reshape(self.n_edges, -1))
+        rhs = np.ascontiguousarray(
+            self._transpose @ np.asarray(gradients, np.float64).reshape(self.n_edges, -1)
+        )
         return self._factor.solve(rhs)
 
 
@@ -366,8 +368,12 @@ def reference_layout_texture(face, reference) -> np.ndarray | None:
         rows = (1.0 - uv[:, 1]) * height - 0.5
         cols = uv[:, 0] * width - 0.5
         sampled = np.stack(
-            [ndi.map_coordinates(face.texture[..., c].astype(np.float32), [rows, cols], order=1, mode="nearest")
-             for c in range(3)],
+            [
+                ndi.map_coordinates(
+                    face.texture[..., c].astype(np.float32), [rows, cols], order=1, mode="nearest"
+                )
+                for c in range(3)
+            ],
             axis=1,
         )
         colours = np.clip(np.round(sampled), 0, 255).astype(np.uint8)
@@ -448,7 +454,7 @@ class TextureSpace:
         return dot_rows(self.projectors.reshape(self.n_components, -1), centred.astype(np.float64).ravel())
 
     @functools.cached_property
-    def domain(self) -> "GradientDomain":
+    def domain(self) -> GradientDomain:
         """The Poisson solver of the working layout (factored on first use, about a second)."""
         return GradientDomain(self.work_map)
 
@@ -562,4 +568,6 @@ def synthesise_at_taps(saturation, value, coefficients, texels, indices, weights
         Holds the artist texture; the listed texels are overwritten.
     """
     with _PARALLEL_KERNELS:
-        return _synthesise_at_taps(saturation, value, coefficients, texels, indices, weights, delta_s, delta_v, out)
+        return _synthesise_at_taps(
+            saturation, value, coefficients, texels, indices, weights, delta_s, delta_v, out
+        )

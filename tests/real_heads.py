@@ -7,8 +7,16 @@ from pathlib import Path
 
 FOLDER = Path(__file__).parent / "heads"
 SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
-CREATURES = ("frankie", "snoutx10k", "lugaru_rabbit", "lugaru_wolf", "kivy_suzanne", "gsimone_suzanne",
-             "panda3d_panda", "panda3d_panda_classic")
+CREATURES = (
+    "frankie",
+    "snoutx10k",
+    "lugaru_rabbit",
+    "lugaru_wolf",
+    "kivy_suzanne",
+    "gsimone_suzanne",
+    "panda3d_panda",
+    "panda3d_panda_classic",
+)
 HUMANS = ("ufoai_soldier_m01", "ufoai_soldier_f09", "mediapipe_canonical", "menpo3d_james", "tvb_face")
 
 
@@ -27,12 +35,14 @@ HEADS = tuple(name for name in CREATURES + HUMANS if (FOLDER / name / f"{name}.l
 def turned_triangles(face, vertices) -> int:
     """Non-degenerate triangles of the artist mesh ``face`` that ``vertices`` turn over."""
     import numpy as np
+    from conftest import non_degenerate
 
     from facecore.gradients import face_normals
 
-    from conftest import non_degenerate
-
-    flipped = np.einsum("ij,ij->i", face_normals(face.vertices, face.faces), face_normals(vertices, face.faces)) <= 0
+    flipped = (
+        np.einsum("ij,ij->i", face_normals(face.vertices, face.faces), face_normals(vertices, face.faces))
+        <= 0
+    )
     return int((flipped & non_degenerate(face.vertices, face.faces)).sum())
 
 
@@ -61,12 +71,22 @@ def likeness(model, registration, humans, **blend_options):
     from facecore import evaluate
 
     marks = model.reference.landmarks
-    results = np.array([facecore.IdentityBlend(model, human, registration, **blend_options).vertices_at(0.0)
-                        for human in humans])
+    results = np.array(
+        [
+            facecore.IdentityBlend(model, human, registration, **blend_options).vertices_at(0.0)
+            for human in humans
+        ]
+    )
     observer = evaluate.ProportionObserver.of_population(model.reference)
     truth = np.array([evaluate.proportions(human.vertices[marks]) for human in humans])
-    rates = evaluate.recognition_rates(observer, truth, np.array([[evaluate.proportions(r[marks]) for r in results]]))
+    rates = evaluate.recognition_rates(
+        observer, truth, np.array([[evaluate.proportions(r[marks]) for r in results]])
+    )
     to_head = np.linalg.norm(results - registration.face.vertices, axis=2).mean(axis=1)
-    to_human = np.array([np.linalg.norm((r - r.mean(0)) - (h.vertices - h.vertices.mean(0)), axis=1).mean()
-                         for r, h in zip(results, humans)])
+    to_human = np.array(
+        [
+            np.linalg.norm((r - r.mean(0)) - (h.vertices - h.vertices.mean(0)), axis=1).mean()
+            for r, h in zip(results, humans)
+        ]
+    )
     return rates[:, 0], to_head, to_human

@@ -1,12 +1,11 @@
 import numpy as np
 import pytest
+from conftest import diagonal
 
 import facecore
-from facecore.blend import DEFAULT_MODE, MODES, IdentityBlend, Imprint, imprint_gains, normalised_scores
+from facecore.blend import DEFAULT_MODE, MODES, IdentityBlend, imprint_gains, normalised_scores
 from facecore.errors import ParameterError, TopologyError
 from facecore.gradients import GeometryFeatures
-
-from conftest import diagonal
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +81,7 @@ def test_incremental_update_equals_full_recomputation(blend, demo):
 
 
 def test_result_keeps_the_artistic_residue(blend, model, demo):
-    _, artistic = demo
+    _, _artistic = demo
     residue = model.spaces["S"].residual(blend.artistic_features.space("S"))
     result = blend.features_at(0.0)
     assert np.allclose(model.spaces["S"].residual(result.space("S")), residue, atol=1e-6)
@@ -98,8 +97,9 @@ def test_linear_mode_ends_are_the_two_inputs(model, demo):
     human, artistic = demo
     linear = IdentityBlend(model, human, artistic, mode="linear")
     assert np.abs(linear.at(1.0).vertices - artistic.vertices).max() <= 1e-6 * diagonal(artistic.vertices)
-    assert np.abs(linear.at(0.0).vertices - (human.vertices - human.vertices.mean(0) + artistic.vertices.mean(0))).max() \
-        <= 1e-6 * diagonal(human.vertices)
+    assert np.abs(
+        linear.at(0.0).vertices - (human.vertices - human.vertices.mean(0) + artistic.vertices.mean(0))
+    ).max() <= 1e-6 * diagonal(human.vertices)
 
 
 def test_transfer_mode_with_the_average_human_gives_the_artistic_face(model, demo, reference):
@@ -138,12 +138,16 @@ def test_imprint_kernel_composes_the_scaled_human_change_onto_the_humanised_arti
     style, human = imprint._imprint_style, model.identity_features(imprint.human.vertices)
     identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
     artistic = imprint.artistic_features
-    humanised = GeometryFeatures(artistic.log_rotation - style.span_rotation, artistic.stretch - style.span_stretch)
+    humanised = GeometryFeatures(
+        artistic.log_rotation - style.span_rotation, artistic.stretch - style.span_stretch
+    )
     out = np.empty((model.reference.n_faces, 3, 3))
     for t in (1.0, 0.93, 0.7, 0.0):
         a = np.minimum(1.0, (1 - t) * style.gains)[:, None]
         scaled = GeometryFeatures(a * human.log_rotation, identity + a * (human.stretch - identity))
-        base = artistic.gradients() + HUMANISE_SHARE * a[:, :, None] * (humanised.gradients() - artistic.gradients())
+        base = artistic.gradients() + HUMANISE_SHARE * a[:, :, None] * (
+            humanised.gradients() - artistic.gradients()
+        )
         assert np.allclose(imprint._imprint.gradients(t, out), scaled.gradients() @ base, atol=1e-12)
 
 
@@ -168,7 +172,9 @@ def test_imprint_moves_monotonically_toward_the_human_inner_face_first(imprint, 
         towards.append(np.linalg.norm(vertices - full, axis=1).mean())
         away.append(np.linalg.norm(vertices - artistic.vertices, axis=1).mean())
         moved = np.linalg.norm(vertices - artistic.vertices, axis=1)
-        inner_share.append(moved[inner].mean() / max(np.linalg.norm(full - artistic.vertices, axis=1)[inner].mean(), 1e-12))
+        inner_share.append(
+            moved[inner].mean() / max(np.linalg.norm(full - artistic.vertices, axis=1)[inner].mean(), 1e-12)
+        )
     assert np.all(np.diff(towards) < 0) and np.all(np.diff(away) > 0)
     # At t = 0.9 the inner face has moved most of its way (0.69), the face as a whole far less (0.39).
     assert inner_share[2] > 0.6 and inner_share[2] > 1.5 * (away[2] / away[-1])
@@ -187,7 +193,9 @@ def test_imprint_keeps_the_artistic_residue_where_linear_interpolation_replaces_
         changed[mode] = {}
         for name, space in model.spaces.items():
             residue = space.residual(blend.artistic_features.space(name))
-            changed[mode][name] = np.linalg.norm(space.residual(result.space(name)) - residue) / np.linalg.norm(residue)
+            changed[mode][name] = np.linalg.norm(
+                space.residual(result.space(name)) - residue
+            ) / np.linalg.norm(residue)
     for name in model.spaces:
         assert changed["imprint"][name] < 0.8 * changed["linear"][name]
 
@@ -223,4 +231,7 @@ def test_every_mode_describes_what_it_takes(model, demo, blend, imprint):
     assert blend.describe(0.0) == "transferred: logR 99/99, S 99/99, tex 99/99"
     assert imprint.describe(1.0) == "human's change taken: inner face 0 %, outline 0 %"
     assert imprint.describe(0.95) == "human's change taken: inner face 55 %, outline 5 %"
-    assert IdentityBlend(model, *demo, mode="linear").describe(0.25) == "linear interpolation: 75 % of the way to the human"
+    assert (
+        IdentityBlend(model, *demo, mode="linear").describe(0.25)
+        == "linear interpolation: 75 % of the way to the human"
+    )

@@ -87,7 +87,12 @@ def _venv_python(venv: Path) -> Path:
 
 
 def _imports_bpy(python: Path) -> bool:
-    probe = subprocess.run([python, "-c", "import bpy; print(bpy.app.version_string)"], check=False, capture_output=True, timeout=300)
+    probe = subprocess.run(
+        [python, "-c", "import bpy; print(bpy.app.version_string)"],
+        check=False,
+        capture_output=True,
+        timeout=300,
+    )
     return probe.returncode == 0
 
 
@@ -105,8 +110,19 @@ def blender_python() -> Path:
     try:
         subprocess.run([sys.executable, "-m", "venv", building], check=True, capture_output=True)
         install = subprocess.run(
-            [_venv_python(building), "-m", "pip", "install", "--disable-pip-version-check", "-q", f"bpy=={BPY_VERSION}"],
-            check=False, capture_output=True, text=True, timeout=3600,
+            [
+                _venv_python(building),
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "-q",
+                f"bpy=={BPY_VERSION}",
+            ],
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=3600,
         )
         if install.returncode != 0:
             pytest.skip(f"cannot install bpy=={BPY_VERSION} from PyPI here: {install.stderr.strip()[-400:]}")
@@ -136,10 +152,14 @@ def _seamed_head(tmp_path):
         lines.append(f"usemtl {name}")
         lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in faces[chosen] + 1]
     (tmp_path / "head.obj").write_text("\n".join(lines) + "\n")
-    (tmp_path / "head.mtl").write_text("newmtl skin\nKd 0.8 0.8 0.8\nmap_Kd skin.png\nnewmtl cap\nKd 0.2 0.3 0.9\n")
+    (tmp_path / "head.mtl").write_text(
+        "newmtl skin\nKd 0.8 0.8 0.8\nmap_Kd skin.png\nnewmtl cap\nKd 0.2 0.3 0.9\n"
+    )
     from PIL import Image
 
-    Image.fromarray(np.random.default_rng(3).integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(tmp_path / "skin.png")
+    Image.fromarray(np.random.default_rng(3).integers(0, 255, (32, 32, 3), dtype=np.uint8)).save(
+        tmp_path / "skin.png"
+    )
     return load_face(tmp_path / "head.obj")
 
 
@@ -169,18 +189,26 @@ def test_exports_open_in_blender_as_one_smooth_coloured_mesh(blender_python, ref
     save_obj(seamed, out / "seamed.obj")
     save_obj(_hard_cube(), out / "cube.obj")
     names = ("reference", "coloured", "seamed", "cube")
-    run = subprocess.run([blender_python, "-c", INSPECT, *(str(out / f"{n}.obj") for n in names)],
-                         check=False, capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [blender_python, "-c", INSPECT, *(str(out / f"{n}.obj") for n in names)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     line = next(line for line in run.stdout.splitlines() if line.startswith("REPORT "))
-    report = {Path(path).stem: value for path, value in json.loads(line[len("REPORT "):]).items()}
+    report = {Path(path).stem: value for path, value in json.loads(line[len("REPORT ") :]).items()}
 
     for name, vertices in zip(names, (9409, 9409, distinct)):
         seen = report[name]
         assert seen["objects"] == 1, (name, seen)
         assert seen["vertices"] == vertices, (name, seen["vertices"])
         assert seen["smooth"] and seen["custom_normals"], (name, seen)
-        assert len(seen["materials"]) == 1 and seen["materials"][0]["base_color_image"], (name, seen["materials"])
+        assert len(seen["materials"]) == 1 and seen["materials"][0]["base_color_image"], (
+            name,
+            seen["materials"],
+        )
     size = np.array(report["reference"]["dimensions"][0])
     assert (0.1 <= size.max() <= 0.5) and size.min() > 0.05, size  # a head in metres
     assert report["reference"]["materials"][0]["base_color_image"] == [[256, 256]]
@@ -189,5 +217,7 @@ def test_exports_open_in_blender_as_one_smooth_coloured_mesh(blender_python, ref
     for name in ("reference", "coloured", "seamed"):
         assert report[name]["normal_spread"] < 0.5, (name, report[name]["normal_spread"])  # seams do not show
     cube = report["cube"]
-    assert cube["vertices"] == 8 and cube["custom_normals"] and cube["normal_spread"] > 50  # the hard edges stay
+    assert (
+        cube["vertices"] == 8 and cube["custom_normals"] and cube["normal_spread"] > 50
+    )  # the hard edges stay
     assert cube["materials"] == []

@@ -12,7 +12,9 @@ from facecore.blend import IdentityBlend
 
 
 def run(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "app.cli", *map(str, args)], capture_output=True, text=True, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "embody", *map(str, args)], capture_output=True, text=True, env=env
+    )
 
 
 def assert_one_line_error(result, *fragments):
@@ -40,7 +42,9 @@ def test_blend_demo_writes_the_same_face_as_the_api(model, model_file, demo, tmp
     assert (tmp_path / "out.mtl").exists() and (tmp_path / "out.png").exists()
     again = facecore.load_face(tmp_path / "out.obj")
     assert np.array_equal(again.texture, expected.texture)
-    centimetres = run("blend", "--demo", "-t", 0.5, "--model", model_file, "--units", "cm", "-o", tmp_path / "cm.obj")
+    centimetres = run(
+        "blend", "--demo", "-t", 0.5, "--model", model_file, "--units", "cm", "-o", tmp_path / "cm.obj"
+    )
     assert centimetres.returncode == 0, centimetres.stderr
     assert np.abs(trimesh.load(tmp_path / "cm.obj", process=False).vertices - expected.vertices).max() < 1e-6
 
@@ -50,8 +54,21 @@ def test_blend_files_in_the_reference_topology(model_file, demo, tmp_path):
     facecore.save_obj(human, tmp_path / "human.obj")
     facecore.save_obj(artistic, tmp_path / "artistic.obj")
     for mode in ("ie", "linear", "transfer"):
-        result = run("blend", "--human", tmp_path / "human.obj", "--artistic", tmp_path / "artistic.obj",
-                     "-t", 0.3, "--mode", mode, "--model", model_file, "-o", tmp_path / f"{mode}.obj")
+        result = run(
+            "blend",
+            "--human",
+            tmp_path / "human.obj",
+            "--artistic",
+            tmp_path / "artistic.obj",
+            "-t",
+            0.3,
+            "--mode",
+            mode,
+            "--model",
+            model_file,
+            "-o",
+            tmp_path / f"{mode}.obj",
+        )
         assert result.returncode == 0, result.stderr
         assert facecore.load_face(tmp_path / f"{mode}.obj").vertices.shape == (9409, 3)
 
@@ -78,8 +95,18 @@ def bad_files(tmp_path):
     ],
 )
 def test_bad_input_files_give_one_line(bad_files, model_file, name, fragment):
-    result = run("blend", "--human", bad_files / name, "--demo", "-t", 0.5, "--model", model_file,
-                 "-o", bad_files / "out.obj")
+    result = run(
+        "blend",
+        "--human",
+        bad_files / name,
+        "--demo",
+        "-t",
+        0.5,
+        "--model",
+        model_file,
+        "-o",
+        bad_files / "out.obj",
+    )
     assert_one_line_error(result, name, fragment)
     assert not (bad_files / "out.obj").exists()
 
@@ -90,7 +117,9 @@ def test_threshold_out_of_range(tmp_path, value):
 
 
 def test_unwritable_output(tmp_path):
-    assert_one_line_error(run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "no" / "o.obj"), "does not exist")
+    assert_one_line_error(
+        run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "no" / "o.obj"), "does not exist"
+    )
     assert_one_line_error(run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "o.stl"), "must end in .obj")
 
 
@@ -100,14 +129,19 @@ def test_blend_without_inputs_says_what_to_give(tmp_path):
 
 def test_corrupt_model_file_is_an_error_not_a_crash(tmp_path):
     (tmp_path / "model.npz").write_bytes(b"PK\x03\x04 broken")
-    assert_one_line_error(run("blend", "--demo", "-t", 0.5, "--model", tmp_path / "model.npz",
-                              "-o", tmp_path / "o.obj"), "model.npz", "corrupt")
+    assert_one_line_error(
+        run("blend", "--demo", "-t", 0.5, "--model", tmp_path / "model.npz", "-o", tmp_path / "o.obj"),
+        "model.npz",
+        "corrupt",
+    )
 
 
 def test_build_model_from_a_folder(reference, tmp_path):
     folder = tmp_path / "people"
     folder.mkdir()
-    for index, vertices in enumerate(reference.identity_shapes(np.random.default_rng(5).standard_normal((6, 100)))):
+    for index, vertices in enumerate(
+        reference.identity_shapes(np.random.default_rng(5).standard_normal((6, 100)))
+    ):
         facecore.save_obj(facecore.Face(vertices, reference.faces), folder / f"p{index}.obj")
     result = run("build-model", "--from", folder, "-o", tmp_path / "mine.npz")
     assert result.returncode == 0, result.stderr
@@ -120,7 +154,14 @@ def test_bench_json_reports_every_stage(model_file):
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert set(report["sweep_stages"]) == {"selection", "pca", "rotations", "rhs", "solve"}
-    assert set(report["full_update"]["sweep_stages"]) == {"selection", "pca", "rotations", "rhs", "solve", "texture"}
+    assert set(report["full_update"]["sweep_stages"]) == {
+        "selection",
+        "pca",
+        "rotations",
+        "rhs",
+        "solve",
+        "texture",
+    }
     assert report["full_update"]["texture_size"] == [1024, 1024]
     for key in ("sweep", "jumps", "bare_back_substitution", "plain_reference_sweep"):
         assert report[key]["n"] == 200 and report[key]["median_ms"] > 0
@@ -134,3 +175,11 @@ def test_window_without_a_display_is_one_line(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
     assert_one_line_error(run(env=env), "needs a display")
     assert_one_line_error(run("screenshot", "-o", tmp_path / "w.png", env=env), "needs a display")
+
+
+def test_version_prints_the_installed_version():
+    from importlib.metadata import version
+
+    result = run("--version")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == f"embody {version('embody')}"

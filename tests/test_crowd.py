@@ -14,7 +14,7 @@ import trimesh
 from PIL import Image
 
 import facecore
-from app.cli import main
+from embody.cli import main
 from facecore.blend import IdentityBlend
 from facecore.crowd import CrowdStyle, make_crowd, sampled_human, texture_tone
 from facecore.demo import demo_mesh_path
@@ -31,7 +31,12 @@ def sheet_size(count, tile=(200, 240)):
 def one_error_line(stderr):
     """The error line, after checking there is exactly one and no traceback (progress bars
     redraw with carriage returns on the same stream)."""
-    lines = [line for chunk in stderr.splitlines() for line in chunk.split("\r") if line.startswith("embody: error:")]
+    lines = [
+        line
+        for chunk in stderr.splitlines()
+        for line in chunk.split("\r")
+        if line.startswith("embody: error:")
+    ]
     assert len(lines) == 1, stderr
     assert "Traceback" not in stderr
     return lines[0]
@@ -68,8 +73,24 @@ def cartoon_style(model, demo):
 
 def test_crowd_command_writes_the_librarys_characters(model, model_file, cartoon_style, tmp_path, capsys):
     out = tmp_path / "crowd"
-    assert main(["crowd", "--humans", "3", "-t", str(T), "--workers", "2", "--model", str(model_file),
-                 "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "crowd",
+                "--humans",
+                "3",
+                "-t",
+                str(T),
+                "--workers",
+                "2",
+                "--model",
+                str(model_file),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = capsys.readouterr().out
     assert "3 characters" in report and "on 2 processes" in report and "characters per second" in report
     names = sorted(path.name for path in out.iterdir())
@@ -100,14 +121,32 @@ def test_crowd_of_a_folder_of_meshes(model, model_file, cartoon_style, tmp_path,
         with demo_mesh_path("human").parent.joinpath(f"human{suffix}").open("rb") as source:
             (people / f"cy{suffix}").write_bytes(source.read())
     out = tmp_path / "crowd"
-    assert main(["crowd", "--humans", str(people), "-t", str(T), "--workers", "2", "--model", str(model_file),
-                 "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "crowd",
+                "--humans",
+                str(people),
+                "-t",
+                str(T),
+                "--workers",
+                "2",
+                "--model",
+                str(model_file),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "3 characters" in capsys.readouterr().out
     assert {p.stem for p in out.glob("*.obj")} == {"ada", "bo", "cy"}
     registered = facecore.register(load_face(people / "cy.ply"), model, path=people / "cy.ply")
     for name, human in (("ada", load_face(people / "ada.obj")), ("bo", plain), ("cy", registered)):
         mesh = trimesh.load(out / f"{name}.obj", process=False)
-        assert np.abs(np.asarray(mesh.vertices) - 0.01 * cartoon_style.character(human, T).vertices).max() < 1e-8, name
+        assert (
+            np.abs(np.asarray(mesh.vertices) - 0.01 * cartoon_style.character(human, T).vertices).max() < 1e-8
+        ), name
 
 
 def test_crowd_on_the_artists_own_mesh(model, own_cartoon, tmp_path):
@@ -159,11 +198,23 @@ def bad_inputs(tmp_path):
         ("2", T, "missing/out", ["missing", "folder does not exist"]),
     ],
 )
-def test_bad_input_is_one_line_and_writes_nothing(bad_inputs, model_file, capsys, humans, threshold, output,
-                                                   fragments):
+def test_bad_input_is_one_line_and_writes_nothing(
+    bad_inputs, model_file, capsys, humans, threshold, output, fragments
+):
     before = sorted(bad_inputs.rglob("*"))
-    code = main(["crowd", "--humans", humans.format(tmp=bad_inputs), "-t", str(threshold),
-                 "--model", str(model_file), "-o", str(bad_inputs / output)])
+    code = main(
+        [
+            "crowd",
+            "--humans",
+            humans.format(tmp=bad_inputs),
+            "-t",
+            str(threshold),
+            "--model",
+            str(model_file),
+            "-o",
+            str(bad_inputs / output),
+        ]
+    )
     assert code == 1
     line = one_error_line(capsys.readouterr().err)
     for fragment in fragments:
@@ -179,7 +230,9 @@ def test_unwritable_output_folder(model_file, tmp_path, capsys):
         target, expected = locked / "out", "folder is not writable"
         if os.access(locked, os.W_OK):  # root writes anywhere; /proc refuses even root
             target, expected = Path("/proc/embody-crowd"), "cannot write"
-        assert main(["crowd", "--humans", "2", "-t", str(T), "--model", str(model_file), "-o", str(target)]) == 1
+        assert (
+            main(["crowd", "--humans", "2", "-t", str(T), "--model", str(model_file), "-o", str(target)]) == 1
+        )
         assert expected in one_error_line(capsys.readouterr().err)
         assert not target.exists()
     finally:
@@ -193,20 +246,50 @@ def test_a_failing_character_leaves_nothing_behind(model_file, model, tmp_path, 
         facecore.save_obj(sampled_human(model, index), people / f"p{index}.obj")
     trimesh.creation.icosphere(3).export(people / "z-sphere.obj")
     out = tmp_path / "crowd"
-    code = main(["crowd", "--humans", str(people), "-t", str(T), "--workers", "2", "--model", str(model_file),
-                 "-o", str(out)])
+    code = main(
+        [
+            "crowd",
+            "--humans",
+            str(people),
+            "-t",
+            str(T),
+            "--workers",
+            "2",
+            "--model",
+            str(model_file),
+            "-o",
+            str(out),
+        ]
+    )
     assert code == 1
     assert "z-sphere.obj" in one_error_line(capsys.readouterr().err)
     assert not out.exists()
     existing = tmp_path / "kept"
     existing.mkdir()
     (existing / "notes.txt").write_text("mine")
-    assert main(["crowd", "--humans", str(people), "-t", str(T), "--workers", "2", "--model", str(model_file),
-                 "-o", str(existing)]) == 1
+    assert (
+        main(
+            [
+                "crowd",
+                "--humans",
+                str(people),
+                "-t",
+                str(T),
+                "--workers",
+                "2",
+                "--model",
+                str(model_file),
+                "-o",
+                str(existing),
+            ]
+        )
+        == 1
+    )
     capsys.readouterr()
     assert [p.name for p in existing.iterdir()] == ["notes.txt"]
     assert sorted(p.name for p in people.iterdir()) == sorted(
-        [f"p{i}.{ext}" for i in range(3) for ext in ("obj", "mtl", "png")] + ["z-sphere.obj"])
+        [f"p{i}.{ext}" for i in range(3) for ext in ("obj", "mtl", "png")] + ["z-sphere.obj"]
+    )
     shutil.rmtree(people)
 
 
@@ -224,8 +307,14 @@ result = make_crowd(model, cartoon, 2, 0.5, {str(tmp_path / "out")!r}, workers=2
 print(result.workers, result.count)
 """
     env = {**os.environ, "NUMBA_THREADING_LAYER": "omp"}
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300,
-                          cwd=Path(__file__).resolve().parents[1])
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["1", "2"]
 

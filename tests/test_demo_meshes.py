@@ -4,12 +4,11 @@ import importlib.resources
 
 import numpy as np
 import pytest
+from conftest import diagonal, turned_and_torn
 
 import facecore
 from facecore.demo import DEMO_MESHES, demo_mesh_path
 from facecore.registration import register
-
-from conftest import diagonal, turned_and_torn
 
 
 @pytest.fixture(scope="module", params=DEMO_MESHES)
@@ -26,8 +25,10 @@ def test_demo_mesh_has_its_own_topology_and_registers(registered):
     name, face, registration, truth = registered
     assert len(face.vertices) != 9409 and face.vertex_colors is not None
     errors = np.linalg.norm(registration.own_vertices - truth, axis=1) / diagonal(truth)
-    print(f"{name}: {len(face.vertices)} vertices; median {100 * np.median(errors):.3f} %, "
-          f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal")
+    print(
+        f"{name}: {len(face.vertices)} vertices; median {100 * np.median(errors):.3f} %, "
+        f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal"
+    )
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
     assert registration.face.texture is not None
 
@@ -39,8 +40,10 @@ def test_blend_on_the_demo_mesh_keeps_every_real_triangle_up(registered, model, 
     blend = facecore.IdentityBlend(model, demo[0], registration)
     for t in (0.0, 0.25, 0.5):
         turned, least, most = turned_and_torn(face, blend.at(t), blend.own_mesh.weights)
-        print(f"{name} at t={t}: {turned} turned non-degenerate triangles; edges at the edge of the face "
-              f"region stretched {least:.2f}-{most:.2f}")
+        print(
+            f"{name} at t={t}: {turned} turned non-degenerate triangles; edges at the edge of the face "
+            f"region stretched {least:.2f}-{most:.2f}"
+        )
         assert turned == 0
         assert most < 2.0
     assert np.abs(blend.at(1.0).vertices - face.vertices).max() <= 1e-6 * diagonal(face.vertices)

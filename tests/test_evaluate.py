@@ -23,7 +23,7 @@ def chance_tolerance(trials: int) -> float:
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "app.cli", *map(str, args)], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "embody", *map(str, args)], capture_output=True, text=True)
 
 
 def assert_one_line_error(result, *fragments):
@@ -65,7 +65,9 @@ def test_population_norm_is_the_dataset_humans(reference, observer):
 def test_observer_picks_the_humans_themselves_far_above_chance(observer, humans, noise):
     judge = observer if noise else observer.without_noise()
     rates = evaluate.recognition_rates(judge, humans, humans[None], QUESTIONNAIRES, seed=1)
-    print(f"humans themselves ({'with' if noise else 'without'} noise): {100 * rates.mean():.1f} ± {100 * rates.std():.1f} %")
+    print(
+        f"humans themselves ({'with' if noise else 'without'} noise): {100 * rates.mean():.1f} ± {100 * rates.std():.1f} %"
+    )
     assert rates.shape == (QUESTIONNAIRES, 1)
     assert rates.mean() > 0.8
 
@@ -82,13 +84,17 @@ def test_identical_candidates_give_chance(observer, humans, noise):
 @pytest.fixture(scope="module")
 def sweep(model, demo):
     humans = evaluate.held_out_humans(model, 10, textured=1)
-    return evaluate.evaluate(model, humans, [demo[1]], thresholds=(0.0, 0.1, 0.3, 0.6, 1.0),
-                             questionnaires=QUESTIONNAIRES, seed=0)
+    return evaluate.evaluate(
+        model, humans, [demo[1]], thresholds=(0.0, 0.1, 0.3, 0.6, 1.0), questionnaires=QUESTIONNAIRES, seed=0
+    )
 
 
 def test_recognition_rises_as_t_falls_for_identity_engineering(sweep):
     rates = sweep.recognition_rate()[sweep.methods.index("ie")].mean(axis=0)
-    print("identity engineering, t = " + ", ".join(f"{t:g}: {100 * r:.1f} %" for t, r in zip(sweep.thresholds, rates)))
+    print(
+        "identity engineering, t = "
+        + ", ".join(f"{t:g}: {100 * r:.1f} %" for t, r in zip(sweep.thresholds, rates))
+    )
     trials = QUESTIONNAIRES * len(sweep.humans)
     assert np.all(np.diff(rates) <= chance_tolerance(trials))  # t ascends, so rates fall
     assert rates[0] - rates[-1] > 0.4
@@ -116,8 +122,11 @@ def test_geometry_without_texture_is_the_textured_blend_geometry(model, demo, re
     # evaluate() blends untextured copies for the geometry (the texture's split is the costly part).
     human = evaluate.held_out_humans(model, 3, textured=1)[0]
     textured = facecore.IdentityBlend(model, human, demo[1])
-    plain = facecore.IdentityBlend(model, facecore.Face(human.vertices, reference.faces, reference.uv),
-                                   facecore.Face(demo[1].vertices, reference.faces, reference.uv))
+    plain = facecore.IdentityBlend(
+        model,
+        facecore.Face(human.vertices, reference.faces, reference.uv),
+        facecore.Face(demo[1].vertices, reference.faces, reference.uv),
+    )
     assert "tex" in textured.spaces and "tex" not in plain.spaces
     for t in (0.05, 0.3):
         assert np.abs(textured.vertices_at(t) - plain.vertices_at(t)).max() < 1e-9
@@ -152,8 +161,12 @@ def test_report_reads_back(sweep, tmp_path):
     assert np.array(data["per_questionnaire"]["recognition"]).shape == sweep.recognition.shape
     rows = list(csv.DictReader(paths[1].open()))
     methods = len(sweep.methods)
-    assert len([r for r in rows if r["table"] == "sweep"]) == methods * len(sweep.thresholds) * 2  # × t × (all, style)
-    assert len([r for r in rows if r["table"] == "equal_retention"]) == methods * evaluate.EQUAL_RETENTION_LEVELS
+    assert (
+        len([r for r in rows if r["table"] == "sweep"]) == methods * len(sweep.thresholds) * 2
+    )  # × t × (all, style)
+    assert (
+        len([r for r in rows if r["table"] == "equal_retention"]) == methods * evaluate.EQUAL_RETENTION_LEVELS
+    )
     assert {r["table"] for r in rows} == {"sweep", "equal_retention"}  # no network table without the network
     assert list(rows[0]) == list(evaluate.CSV_COLUMNS) and all(r["network_distance"] == "" for r in rows)
     assert data["network_observer"] is None and not sweep.has_network and sweep.network_recognition is None
@@ -166,8 +179,25 @@ def test_report_reads_back(sweep, tmp_path):
 def test_evaluate_command_writes_a_report(model_file, demo, tmp_path):
     facecore.save_obj(demo[1], tmp_path / "cartoon.obj")
     report = tmp_path / "report"
-    result = run("evaluate", "--humans", 3, "--texture-humans", 0, "--artistic", tmp_path / "cartoon.obj",
-                 "-t", 1, 0.3, 0, "--questionnaires", 10, "--model", model_file, "-o", report)
+    result = run(
+        "evaluate",
+        "--humans",
+        3,
+        "--texture-humans",
+        0,
+        "--artistic",
+        tmp_path / "cartoon.obj",
+        "-t",
+        1,
+        0.3,
+        0,
+        "--questionnaires",
+        10,
+        "--model",
+        model_file,
+        "-o",
+        report,
+    )
     assert result.returncode == 0, result.stderr
     assert "wrote" in result.stdout
     assert Image.open(report / "evaluation.png").format == "PNG"
@@ -191,7 +221,7 @@ def test_evaluate_command_writes_a_report(model_file, demo, tmp_path):
     ],
 )
 def test_evaluate_bad_input_gives_one_line(tmp_path, capsys, args, fragments):
-    from app.cli import main
+    from embody.cli import main
 
     args = [str(tmp_path / a) if a.endswith(".obj") else a for a in args]
     assert main(["evaluate", *args, "-o", str(tmp_path / "report")]) == 1

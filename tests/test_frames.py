@@ -2,18 +2,23 @@
 
 import numpy as np
 import pytest
+from conftest import diagonal
 
 import facecore
 from facecore.demo import demo_mesh_path
 from facecore.frames import AXIS_ROTATIONS, UNITS, Frame, units_frame
 from facecore.registration import read_landmarks, sidecar_path
 
-from conftest import diagonal
-
 Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 """Y-up to Z-up: the face's up (+Y) becomes +Z, its front (+Z) becomes −Y."""
-TRANSFORMS = {"m": (0.01, np.eye(3)), "dm": (0.1, np.eye(3)), "mm": (10.0, np.eye(3)), "in": (1 / 2.54, np.eye(3)),
-              "cm, Z up": (1.0, Z_UP), "m, Z up": (0.01, Z_UP)}
+TRANSFORMS = {
+    "m": (0.01, np.eye(3)),
+    "dm": (0.1, np.eye(3)),
+    "mm": (10.0, np.eye(3)),
+    "in": (1 / 2.54, np.eye(3)),
+    "cm, Z up": (1.0, Z_UP),
+    "m, Z up": (0.01, Z_UP),
+}
 
 
 def transformed(face, scale, rotation, landmarks=None):
@@ -66,21 +71,25 @@ def cartoon_in_cm(model, held_out, cartoon_mesh):
 
 
 @pytest.mark.parametrize("name", list(TRANSFORMS))
-def test_an_artist_mesh_in_other_units_gives_the_same_character_in_its_own(name, model, held_out, cartoon_mesh,
-                                                                            cartoon_in_cm):
+def test_an_artist_mesh_in_other_units_gives_the_same_character_in_its_own(
+    name, model, held_out, cartoon_mesh, cartoon_in_cm
+):
     face, landmarks = cartoon_mesh
     registration_cm, expected = cartoon_in_cm
     scale, rotation = TRANSFORMS[name]
     moved, moved_landmarks = transformed(face, scale, rotation, landmarks)
     registration = facecore.register(moved, model, landmarks=moved_landmarks)
     assert registration.frame.unit == name.split(",")[0]
-    assert np.abs(registration.face.vertices - registration_cm.face.vertices).max() \
+    assert (
+        np.abs(registration.face.vertices - registration_cm.face.vertices).max()
         <= 1e-3 * registration_cm.face.diagonal
+    )
     result = facecore.IdentityBlend(model, held_out, registration).at(0.0).vertices
     undone = (result @ rotation) / scale
     assert np.abs(undone - expected).max() <= 1e-3 * diagonal(expected)
-    assert np.abs(facecore.IdentityBlend(model, held_out, registration).at(1.0).vertices - moved.vertices).max() \
-        <= 1e-9 * diagonal(moved.vertices)
+    assert np.abs(
+        facecore.IdentityBlend(model, held_out, registration).at(1.0).vertices - moved.vertices
+    ).max() <= 1e-9 * diagonal(moved.vertices)
 
 
 def test_frame_round_trips_points():

@@ -1,10 +1,9 @@
 import numpy as np
 import scipy.sparse.linalg as spla
+from conftest import diagonal
 
 from facecore.gradients import GeometryFeatures, RestFrames, gradient_operator, hat_gradients
 from facecore.solve import PoissonSolver
-
-from conftest import diagonal
 
 
 def test_gradient_of_a_rest_face_is_identity(reference):
@@ -27,7 +26,10 @@ def test_operator_of_linear_function_is_its_gradient(reference):
     gradients = (operator @ (reference.vertices @ direction)).reshape(-1, 3)
     _, areas = hat_gradients(reference.vertices, reference.faces)
     normals = np.cross(
-        *(reference.vertices[reference.faces[:, k]] - reference.vertices[reference.faces[:, 0]] for k in (1, 2))
+        *(
+            reference.vertices[reference.faces[:, k]] - reference.vertices[reference.faces[:, 0]]
+            for k in (1, 2)
+        )
     )
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     in_plane = direction - (normals @ direction)[:, None] * normals

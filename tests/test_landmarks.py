@@ -51,6 +51,9 @@ def test_carried_over_suggestions_are_close_once_the_key_points_are_placed(gobli
     mesh, truth = goblin
     size = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
     placed = {i: truth[i] for i in KEY_LANDMARKS}
-    errors = [np.linalg.norm(suggest_landmark(i, placed, reference, mesh) - truth[i]) / size
-              for i in range(68) if i not in placed]
+    errors = [
+        np.linalg.norm(suggest_landmark(i, placed, reference, mesh) - truth[i]) / size
+        for i in range(68)
+        if i not in placed
+    ]
     assert np.median(errors) < 0.05

@@ -84,7 +84,9 @@ def test_missing_empty_and_corrupt_files(tmp_path):
     (tmp_path / "empty.obj").write_bytes(b"")
     with pytest.raises(MeshFileError, match="empty"):
         load_face(tmp_path / "empty.obj")
-    (tmp_path / "garbage.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n\x00\x01")
+    (tmp_path / "garbage.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n\x00\x01"
+    )
     with pytest.raises(MeshFileError, match="garbage.ply"):
         load_face(tmp_path / "garbage.ply")
     (tmp_path / "words.obj").write_text("this is not a mesh\n")
@@ -144,7 +146,9 @@ def _sample(texture, uv):
 
 def _srgb_times(image, factor):
     """sRGB ``image`` times a linear glTF colour factor, back in sRGB (computed here the long way)."""
-    linear = np.where(image / 255 <= 0.04045, image / 255 / 12.92, ((image / 255 + 0.055) / 1.055) ** 2.4) * factor
+    linear = (
+        np.where(image / 255 <= 0.04045, image / 255 / 12.92, ((image / 255 + 0.055) / 1.055) ** 2.4) * factor
+    )
     srgb = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
     return np.round(255 * np.clip(srgb, 0, 1)).astype(np.uint8)
 
@@ -154,8 +158,12 @@ def _plane(x, count=5):
     u, v = np.meshgrid(np.linspace(0, 1, count), np.linspace(0, 1, count))
     vertices = np.column_stack([x + u.ravel(), v.ravel(), np.zeros(u.size)])
     cells = np.arange(count * count).reshape(count, count)[:-1, :-1].ravel()
-    faces = np.concatenate([np.column_stack([cells, cells + 1, cells + count + 1]),
-                            np.column_stack([cells, cells + count + 1, cells + count])])
+    faces = np.concatenate(
+        [
+            np.column_stack([cells, cells + 1, cells + count + 1]),
+            np.column_stack([cells, cells + count + 1, cells + count]),
+        ]
+    )
     return vertices, faces
 
 
@@ -173,8 +181,10 @@ def _write_obj(path, parts, mtllib="parts.mtl"):
         if uv is None:
             faces_lines += [f"f {a} {b} {c}" for a, b, c in faces + 1 + v_count]
         else:
-            faces_lines += [f"f {a}/{a - v_count + vt_count} {b}/{b - v_count + vt_count} {c}/{c - v_count + vt_count}"
-                            for a, b, c in faces + 1 + v_count]
+            faces_lines += [
+                f"f {a}/{a - v_count + vt_count} {b}/{b - v_count + vt_count} {c}/{c - v_count + vt_count}"
+                for a, b, c in faces + 1 + v_count
+            ]
             vt_count += len(uv)
         v_count += len(vertices)
         placed.append((vertices, uv))
@@ -185,8 +195,9 @@ def _write_obj(path, parts, mtllib="parts.mtl"):
 def _texel_uvs(rng, image, count=25):
     """UVs at random texel centres of ``image``."""
     height, width = image.shape[:2]
-    return np.column_stack([(rng.integers(0, width, count) + 0.5) / width,
-                            1.0 - (rng.integers(0, height, count) + 0.5) / height])
+    return np.column_stack(
+        [(rng.integers(0, width, count) + 0.5) / width, 1.0 - (rng.integers(0, height, count) + 0.5) / height]
+    )
 
 
 def _save_png(path, image):
@@ -206,10 +217,16 @@ def test_multi_material_obj_becomes_one_face_with_an_atlas(tmp_path):
         "newmtl face\nKd 0.8 0.8 0.8\nmap_Kd skin.png\nnewmtl back\nmap_Kd skin.png\n"
         "newmtl fins\nmap_Kd fins.png\nnewmtl hair\nKd 0.1 0.6 0.2\nnewmtl hat\nKd 0.9 0.2 0.1\n"
     )
-    parts = _write_obj(tmp_path / "parts.obj", [
-        ("face", _texel_uvs(rng, skin)), ("back", _texel_uvs(rng, skin)), ("fins", _texel_uvs(rng, fins)),
-        ("hair", rng.random((25, 2))), ("hat", None),
-    ])
+    parts = _write_obj(
+        tmp_path / "parts.obj",
+        [
+            ("face", _texel_uvs(rng, skin)),
+            ("back", _texel_uvs(rng, skin)),
+            ("fins", _texel_uvs(rng, fins)),
+            ("hair", rng.random((25, 2))),
+            ("hat", None),
+        ],
+    )
     face = load_face(tmp_path / "parts.obj")
     whole = trimesh.load(tmp_path / "parts.obj", process=False).to_mesh()
     assert np.array_equal(face.vertices, whole.vertices) and np.array_equal(face.faces, whole.faces)
@@ -233,10 +250,13 @@ def test_an_atlas_too_big_is_downscaled(tmp_path, monkeypatch):
 
     monkeypatch.setattr(meshio, "ATLAS_MAX", 64)
     quadrants = []
-    for colours in (((250, 0, 0), (0, 250, 0), (0, 0, 250), (250, 250, 0)), ((9, 9, 9), (99, 99, 99), (199, 0, 99), (0, 99, 199))):
+    for colours in (
+        ((250, 0, 0), (0, 250, 0), (0, 0, 250), (250, 250, 0)),
+        ((9, 9, 9), (99, 99, 99), (199, 0, 99), (0, 99, 199)),
+    ):
         image = np.zeros((96, 96, 3), np.uint8)
         for (rows, columns), colour in zip(((0, 0), (0, 1), (1, 0), (1, 1)), colours):
-            image[rows * 48:(rows + 1) * 48, columns * 48:(columns + 1) * 48] = colour
+            image[rows * 48 : (rows + 1) * 48, columns * 48 : (columns + 1) * 48] = colour
         quadrants.append((image, colours))
     _save_png(tmp_path / "a.png", quadrants[0][0])
     _save_png(tmp_path / "b.png", quadrants[1][0])
@@ -262,17 +282,31 @@ def _glb_parts(path, rng):
     fin = rng.integers(0, 255, (8, 8, 3), dtype=np.uint8)
     scene = trimesh.Scene()
     looks = []
-    for index, (image, factor) in enumerate(((skin, [0.5, 1.0, 0.8, 1.0]), (fin, None), (None, [0.2, 0.4, 0.9, 1.0]))):
+    for index, (image, factor) in enumerate(
+        ((skin, [0.5, 1.0, 0.8, 1.0]), (fin, None), (None, [0.2, 0.4, 0.9, 1.0]))
+    ):
         vertices, faces = _plane(2.0 * index)
         uv = _texel_uvs(rng, image if image is not None else fin)
-        material = PBRMaterial(baseColorTexture=None if image is None else Image.fromarray(image), baseColorFactor=factor)
-        mesh = trimesh.Trimesh(vertices, faces, visual=trimesh.visual.TextureVisuals(uv=uv, material=material), process=False)
+        material = PBRMaterial(
+            baseColorTexture=None if image is None else Image.fromarray(image), baseColorFactor=factor
+        )
+        mesh = trimesh.Trimesh(
+            vertices, faces, visual=trimesh.visual.TextureVisuals(uv=uv, material=material), process=False
+        )
         turn = trimesh.transformations.rotation_matrix(0.3 * index + 0.2, [0, 1, 1], point=[1, 2, 3])
         turn[:3, 3] += [0.5, -1.0, 2.0 * index]
         scene.add_geometry(mesh, geom_name=f"part{index}", node_name=f"node{index}", transform=turn)
-        stored = np.round(np.array(factor if factor is not None else [1, 1, 1, 1]) * 255) / 255  # glTF keeps it as uint8
-        looks.append((_srgb_times(image, stored[:3]) if image is not None else _srgb_times(np.full((1, 1, 3), 255), stored[:3]),
-                      uv))
+        stored = (
+            np.round(np.array(factor if factor is not None else [1, 1, 1, 1]) * 255) / 255
+        )  # glTF keeps it as uint8
+        looks.append(
+            (
+                _srgb_times(image, stored[:3])
+                if image is not None
+                else _srgb_times(np.full((1, 1, 3), 255), stored[:3]),
+                uv,
+            )
+        )
     scene.export(path)
     return looks
 
@@ -282,26 +316,38 @@ def test_glb_primitives_under_transformed_nodes(tmp_path):
     face = load_face(tmp_path / "parts.glb")
     scene = trimesh.load(tmp_path / "parts.glb", process=False)
     whole = scene.to_mesh()
-    assert np.allclose(face.vertices, whole.vertices, rtol=0, atol=1e-12) and np.array_equal(face.faces, whole.faces)
+    assert np.allclose(face.vertices, whole.vertices, rtol=0, atol=1e-12) and np.array_equal(
+        face.faces, whole.faces
+    )
     dumped = np.vstack([m.vertices for m in scene.dump()])
     assert np.array_equal(face.vertices, dumped)
-    order = [int(mesh.metadata["name"][-1]) for mesh in scene.dump()]  # the scene graph's order, not the file's
+    order = [
+        int(mesh.metadata["name"][-1]) for mesh in scene.dump()
+    ]  # the scene graph's order, not the file's
     for index, (expected, uv) in enumerate(looks):
         part = slice(25 * order.index(index), 25 * (order.index(index) + 1))
         seen = _sample(face.texture, face.uv[part]).astype(int)
-        wanted = _sample(expected, uv).astype(int) if expected.shape[0] > 1 else np.broadcast_to(expected[0, 0], (25, 3))
+        wanted = (
+            _sample(expected, uv).astype(int)
+            if expected.shape[0] > 1
+            else np.broadcast_to(expected[0, 0], (25, 3))
+        )
         assert np.abs(seen - wanted).max() <= 1, index
 
 
 def test_glb_vertex_colours_without_a_texture(tmp_path):
     vertices, faces = _plane(0.0)
     linear = np.random.default_rng(2).integers(0, 255, (len(vertices), 3), dtype=np.uint8)
-    mesh = trimesh.Trimesh(vertices, faces, vertex_colors=np.column_stack([linear, np.full(len(vertices), 255)]), process=False)
+    mesh = trimesh.Trimesh(
+        vertices, faces, vertex_colors=np.column_stack([linear, np.full(len(vertices), 255)]), process=False
+    )
     mesh.export(tmp_path / "colours.glb")
     face = load_face(tmp_path / "colours.glb")
     assert face.texture is None and face.uv is None
     # COLOR_0 is linear (glTF); a Face's colours are sRGB
-    srgb = np.where(linear / 255 <= 0.0031308, 12.92 * linear / 255, 1.055 * (linear / 255) ** (1 / 2.4) - 0.055)
+    srgb = np.where(
+        linear / 255 <= 0.0031308, 12.92 * linear / 255, 1.055 * (linear / 255) ** (1 / 2.4) - 0.055
+    )
     assert np.abs(face.vertex_colors.astype(int) - np.round(255 * srgb)).max() <= 1
 
 
@@ -335,7 +381,9 @@ def test_textures_are_found_where_artists_put_them(tmp_path, map_kd, where):
     image = np.random.default_rng(4).integers(0, 255, (8, 8, 3), dtype=np.uint8)
     _save_png(tmp_path / where, image)
     (tmp_path / "head.mtl").write_text(f"newmtl skin\nKd 1 1 1\nmap_Kd {map_kd}\n")
-    _write_obj(tmp_path / "head.obj", [("skin", _texel_uvs(np.random.default_rng(5), image))], mtllib="head.mtl")
+    _write_obj(
+        tmp_path / "head.obj", [("skin", _texel_uvs(np.random.default_rng(5), image))], mtllib="head.mtl"
+    )
     face = load_face(tmp_path / "head.obj")
     assert face.texture is not None and np.array_equal(face.texture, image)
 
@@ -414,10 +462,15 @@ def test_scale_multiplies_the_written_coordinates(demo, tmp_path):
 def test_reference_topology_round_trips_with_normals(reference, tmp_path, kind):
     rng = np.random.default_rng(8)
     texture = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) if kind == "textured" else None
-    colours = rng.integers(0, 255, (len(reference.vertices), 3), dtype=np.uint8) if kind == "coloured" else None
+    colours = (
+        rng.integers(0, 255, (len(reference.vertices), 3), dtype=np.uint8) if kind == "coloured" else None
+    )
     face = facecore.Face(reference.vertices, reference.faces, reference.uv, texture, colours)
     save_obj(face, tmp_path / "out.obj")
-    assert len(_obj_lines(tmp_path / "out.obj", "vn")) == 9409 and "\ns 1\n" in (tmp_path / "out.obj").read_text()
+    assert (
+        len(_obj_lines(tmp_path / "out.obj", "vn")) == 9409
+        and "\ns 1\n" in (tmp_path / "out.obj").read_text()
+    )
     again = load_face(tmp_path / "out.obj")
     assert np.allclose(again.vertices, face.vertices, atol=1e-8) and np.array_equal(again.faces, face.faces)
     if kind == "textured":
@@ -454,13 +507,20 @@ def test_seams_are_welded_and_hard_edges_kept(tmp_path):
     faces = np.arange(36).reshape(-1, 3)
     soft = facecore.Face(split, faces)
     save_obj(soft, tmp_path / "soft.obj")
-    assert len(_obj_lines(tmp_path / "soft.obj", "v")) == 8 and len(_obj_lines(tmp_path / "soft.obj", "vn")) == 8
+    assert (
+        len(_obj_lines(tmp_path / "soft.obj", "v")) == 8 and len(_obj_lines(tmp_path / "soft.obj", "vn")) == 8
+    )
     welded = load_face(tmp_path / "soft.obj")
     assert len(welded.vertices) == 8  # one normal per corner of the box, over all its triangles there
-    assert np.einsum("ij,ij->i", welded.normals, _area_weighted(welded.vertices, welded.faces)).min() > 1 - 1e-5
+    assert (
+        np.einsum("ij,ij->i", welded.normals, _area_weighted(welded.vertices, welded.faces)).min() > 1 - 1e-5
+    )
     hard = facecore.Face(split, faces, normals=np.repeat(box.face_normals, 3, axis=0))
     save_obj(hard, tmp_path / "hard.obj")
-    assert len(_obj_lines(tmp_path / "hard.obj", "v")) == 8 and len(_obj_lines(tmp_path / "hard.obj", "vn")) == 24
+    assert (
+        len(_obj_lines(tmp_path / "hard.obj", "v")) == 8
+        and len(_obj_lines(tmp_path / "hard.obj", "vn")) == 24
+    )
     again = load_face(tmp_path / "hard.obj")
     assert len(again.vertices) == 24  # one per corner and direction
     assert np.allclose(np.abs(again.normals).max(axis=1), 1.0)
@@ -493,22 +553,38 @@ def test_failed_baked_export_leaves_nothing_behind(reference, tmp_path, monkeypa
 def _head_files():
     if not HEADS.is_dir():
         return [pytest.param(None, marks=pytest.mark.skip(reason=f"no artist heads in {HEADS}"))]
-    files = sorted(p for folder in HEADS.iterdir() if folder.is_dir() for p in folder.iterdir()
-                   if p.suffix.lower() in (".obj", ".glb", ".gltf"))
+    files = sorted(
+        p
+        for folder in HEADS.iterdir()
+        if folder.is_dir()
+        for p in folder.iterdir()
+        if p.suffix.lower() in (".obj", ".glb", ".gltf")
+    )
     return [pytest.param(p, id=p.parent.name) for p in files]
 
 
 def _file_images(path):
     """The texture images a head file names (an OBJ's map_Kd, a GLB's images)."""
     if path.suffix.lower() == ".obj":
-        mtl = [line.split(None, 1)[1].strip() for line in path.read_text(errors="replace").splitlines()
-               if line.startswith("mtllib ")]
-        names = [line.split(None, 1)[1].strip() for m in mtl if (path.parent / m).exists()
-                 for line in (path.parent / m).read_text(errors="replace").splitlines() if line.lower().startswith("map_kd ")]
+        mtl = [
+            line.split(None, 1)[1].strip()
+            for line in path.read_text(errors="replace").splitlines()
+            if line.startswith("mtllib ")
+        ]
+        names = [
+            line.split(None, 1)[1].strip()
+            for m in mtl
+            if (path.parent / m).exists()
+            for line in (path.parent / m).read_text(errors="replace").splitlines()
+            if line.lower().startswith("map_kd ")
+        ]
         return names
     scene = trimesh.load(path, process=False)
-    return [g.visual.material.baseColorTexture for g in scene.geometry.values()
-            if getattr(getattr(g.visual, "material", None), "baseColorTexture", None) is not None]
+    return [
+        g.visual.material.baseColorTexture
+        for g in scene.geometry.values()
+        if getattr(getattr(g.visual, "material", None), "baseColorTexture", None) is not None
+    ]
 
 
 @pytest.mark.parametrize("path", _head_files())
@@ -518,7 +594,9 @@ def test_artist_heads_load_in_their_own_frame_with_their_texture(path, tmp_path)
     face = load_face(path)
     loaded = trimesh.load(path, process=False)
     whole = loaded.to_mesh() if isinstance(loaded, trimesh.Scene) else loaded
-    assert np.allclose(face.vertices, whole.vertices, rtol=0, atol=1e-9), "not the frame of the landmark sidecar"
+    assert np.allclose(face.vertices, whole.vertices, rtol=0, atol=1e-9), (
+        "not the frame of the landmark sidecar"
+    )
     assert np.array_equal(face.faces, whole.faces)
     images = _file_images(path)
     if images:
@@ -533,7 +611,11 @@ def test_artist_heads_load_in_their_own_frame_with_their_texture(path, tmp_path)
             start += len(mesh.vertices)
             material = mesh.visual.material
             image = getattr(material, "baseColorTexture", None) or getattr(material, "image", None)
-            factor = np.ones(3) if getattr(material, "baseColorFactor", None) is None else material.baseColorFactor[:3] / 255
+            factor = (
+                np.ones(3)
+                if getattr(material, "baseColorFactor", None) is None
+                else material.baseColorFactor[:3] / 255
+            )
             if image is not None:
                 uv = mesh.visual.uv
                 uv = np.where((uv < 0) | (uv > 1), uv % 1.0, uv)

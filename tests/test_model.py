@@ -1,13 +1,19 @@
 import numpy as np
 import pytest
+from conftest import diagonal
 
 import facecore
-from facecore.dataset import HELD_OUT_SEED_BASE, DATASET_SEED, held_out_human, sample_humans
+from facecore.dataset import DATASET_SEED, HELD_OUT_SEED_BASE, held_out_human, sample_humans
 from facecore.errors import DatasetError, ModelError
 from facecore.meshio import save_obj
-from facecore.model import cache_path, default_model_path, load_model, read_model, save_model, triangle_laplacian
-
-from conftest import diagonal
+from facecore.model import (
+    cache_path,
+    default_model_path,
+    load_model,
+    read_model,
+    save_model,
+    triangle_laplacian,
+)
 
 
 def test_average_is_the_mean_of_the_dataset_not_the_neutral(model, reference):
@@ -24,7 +30,9 @@ def test_triangle_laplacian_joins_the_triangles_trimesh_finds_adjacent(reference
     off_diagonal = laplacian.tolil()
     off_diagonal.setdiag(0)
     rows, cols = off_diagonal.tocsr().nonzero()
-    assert {tuple(pair) for pair in np.sort(np.stack([rows, cols], 1), 1)} == {tuple(pair) for pair in np.sort(pairs, 1)}
+    assert {tuple(pair) for pair in np.sort(np.stack([rows, cols], 1), 1)} == {
+        tuple(pair) for pair in np.sort(pairs, 1)
+    }
     assert np.allclose(laplacian.sum(axis=1), 0)
     assert laplacian.diagonal().max() == 3
 
@@ -42,13 +50,19 @@ def test_held_out_human_reconstructs_from_its_projection(model, reference):
         truth = held_out_human(reference, index)
         features = model.repair(model.features(truth))
         projected = facecore.gradients.GeometryFeatures(
-            *(model.spaces[name].reconstruct(model.spaces[name].project(features.space(name))).reshape(-1, width)
-              for name, width in (("logR", 3), ("S", 6)))
+            *(
+                model.spaces[name]
+                .reconstruct(model.spaces[name].project(features.space(name)))
+                .reshape(-1, width)
+                for name, width in (("logR", 3), ("S", 6))
+            )
         )
         rebuilt = model.reconstruct(projected, truth.mean(axis=0))
         errors.append(np.sqrt(((rebuilt - truth) ** 2).sum(axis=1).mean()) / diagonal(truth))
-    print(f"held-out RMS vertex error from projection: {100 * np.median(errors):.3f} % of the diagonal "
-          f"(max {100 * max(errors):.3f} %, {model.n_faces}-face model)")
+    print(
+        f"held-out RMS vertex error from projection: {100 * np.median(errors):.3f} % of the diagonal "
+        f"(max {100 * max(errors):.3f} %, {model.n_faces}-face model)"
+    )
     assert max(errors) <= 0.005
 
 

@@ -1,4 +1,4 @@
-"""The network observer: dlib's face-recognition ResNet on renders of the faces (app.recognition),
+"""The network observer: dlib's face-recognition ResNet on renders of the faces (embody.recognition),
 its answers (facecore.observer), and `embody evaluate --network`."""
 
 import csv
@@ -19,20 +19,24 @@ from facecore.errors import DependencyError, NonFiniteError, ObserverError, Para
 
 QUESTIONNAIRES = 100
 CHANCE = 1 / 3
-NETWORK_MISSING = importlib.util.find_spec("dlib") is None or importlib.util.find_spec("face_recognition_models") is None
-needs_network = pytest.mark.skipif(NETWORK_MISSING, reason='dlib or face_recognition_models is not installed '
-                                                           '(pip install "embody[evaluate]")')
+NETWORK_MISSING = (
+    importlib.util.find_spec("dlib") is None or importlib.util.find_spec("face_recognition_models") is None
+)
+needs_network = pytest.mark.skipif(
+    NETWORK_MISSING,
+    reason='dlib or face_recognition_models is not installed (pip install "embody[evaluate]")',
+)
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "app.cli", *map(str, args)], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "embody", *map(str, args)], capture_output=True, text=True)
 
 
 @pytest.fixture(scope="module")
 def network(reference):
     if NETWORK_MISSING:
         pytest.skip('dlib or face_recognition_models is not installed (pip install "embody[evaluate]")')
-    from app.recognition import NetworkObserver
+    from embody.recognition import NetworkObserver
 
     with NetworkObserver(reference) as seer:
         yield seer
@@ -58,8 +62,11 @@ def styles(reference, demo):
     def make(vertices, name):
         return facecore.Face(vertices, reference.faces, reference.uv, cartoon.texture, name=name)
 
-    return [cartoon, make(sculpt_goblin(reference, reference.vertices), "goblin"),
-            make(sculpt_alien(reference, reference.vertices), "alien")]
+    return [
+        cartoon,
+        make(sculpt_goblin(reference, reference.vertices), "goblin"),
+        make(sculpt_alien(reference, reference.vertices), "alien"),
+    ]
 
 
 @needs_network
@@ -85,7 +92,7 @@ def test_a_human_moved_and_scaled_is_nearest_itself(network, human_vertices, hum
 
 @needs_network
 def test_the_five_points_land_on_the_eyes_and_nose(network, reference, demo, styles):
-    from app.recognition import CHIP_SIZE
+    from embody.recognition import CHIP_SIZE
 
     for face in [demo[0], *styles]:
         seen = network.look(face.vertices)
@@ -102,7 +109,9 @@ def test_the_five_points_land_on_the_eyes_and_nose(network, reference, demo, sty
 
 @needs_network
 def test_network_picks_the_humans_themselves(human_descriptors):
-    rates = observer.network_recognition_rates(human_descriptors, human_descriptors[None], QUESTIONNAIRES, seed=1)
+    rates = observer.network_recognition_rates(
+        human_descriptors, human_descriptors[None], QUESTIONNAIRES, seed=1
+    )
     assert rates.shape == (QUESTIONNAIRES, 1) and np.all(rates == 1.0)
 
 
@@ -177,23 +186,34 @@ def test_a_face_outside_the_render_is_a_clear_error(network, reference):
 
 
 def test_without_the_extra_the_network_observer_names_it(monkeypatch, tmp_path, capsys):
-    from app import recognition
-    from app.cli import main
+    from embody import recognition
+    from embody.cli import main
 
     monkeypatch.setitem(sys.modules, "dlib", None)  # `import dlib` now raises ImportError
     with pytest.raises(DependencyError, match=r'pip install "embody\[evaluate\]"'):
         recognition.NetworkObserver()
     assert main(["evaluate", "--network", "--humans", "3", "-o", str(tmp_path / "report")]) == 1
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("embody: error: ") and 'pip install "embody[evaluate]"' in lines[0]
+    assert (
+        len(lines) == 1
+        and lines[0].startswith("embody: error: ")
+        and 'pip install "embody[evaluate]"' in lines[0]
+    )
     assert not (tmp_path / "report").exists()  # refused before any work
 
 
 @pytest.fixture(scope="module")
 def network_sweep(model, network, styles):
     humans = evaluate.held_out_humans(model, 3)  # 3 × 2 styles × every method × 3 t: about 0.1 s a face
-    return evaluate.evaluate(model, humans, styles[:2], thresholds=(0.0, 0.4, 1.0), questionnaires=QUESTIONNAIRES,
-                             seed=0, network=network)
+    return evaluate.evaluate(
+        model,
+        humans,
+        styles[:2],
+        thresholds=(0.0, 0.4, 1.0),
+        questionnaires=QUESTIONNAIRES,
+        seed=0,
+        network=network,
+    )
 
 
 @needs_network
@@ -206,13 +226,17 @@ def test_evaluate_with_the_network_fills_its_fields(network_sweep):
     assert run.network_distance.shape == (methods, styles, humans, steps)
     assert run.network_recognition.shape == (methods, QUESTIONNAIRES, styles, steps)
     assert run.network_style_recognition.shape == (methods, styles, steps)
-    assert run.network_textured_distance is None and run.network_textured_recognition is None  # no textured human
+    assert (
+        run.network_textured_distance is None and run.network_textured_recognition is None
+    )  # no textured human
     # t = 1 is the artistic face itself for every method: distance 0, told by style, recognised at chance.
     assert np.abs(run.network_distance[..., -1]).max() < 1e-6
     assert np.all(run.network_style_recognition[..., -1] == 1.0)
     trials = QUESTIONNAIRES * styles * humans
-    assert np.all(np.abs(run.network_recognition_rate()[..., -1].mean(axis=1) - CHANCE)
-                  < 4 * np.sqrt(CHANCE * (1 - CHANCE) / trials))
+    assert np.all(
+        np.abs(run.network_recognition_rate()[..., -1].mean(axis=1) - CHANCE)
+        < 4 * np.sqrt(CHANCE * (1 - CHANCE) / trials)
+    )
     # t = 0 leans to the human: further from the artistic face, better recognised.
     assert np.all(run.network_style_distance()[:, 0] > run.network_style_distance()[:, -1] + 0.1)
     assert np.all(run.network_recognition_rate()[:, :, 0].mean(axis=1) > 0.8)
@@ -248,7 +272,9 @@ def test_report_with_the_network_reads_back(network_sweep, tmp_path):
     ie = data["sweep"]["ie"]
     m = run.methods.index("ie")
     assert ie[0]["network_distance"] == pytest.approx(run.network_style_distance()[m, 0])
-    assert ie[0]["network_recognition"]["mean"] == pytest.approx(run.network_recognition_rate()[m, :, 0].mean())
+    assert ie[0]["network_recognition"]["mean"] == pytest.approx(
+        run.network_recognition_rate()[m, :, 0].mean()
+    )
     assert ie[-1]["network_style_recognition"] == 1.0
     assert data["network_observer"]["seconds_per_face"]["total"] > 0
     assert len(data["network_observer"]["descriptors"]["humans"]) == 3
@@ -259,14 +285,19 @@ def test_report_with_the_network_reads_back(network_sweep, tmp_path):
     assert {"network_distance", "geometry_distance", "recognition", "network_recognition", "t"} <= set(first)
     assert "network_recognition" in data["equal_retention"]["rows"]["ie"][0]
     rows = list(csv.DictReader(paths[1].open()))
-    assert list(rows[0])[:10] == list(evaluate.CSV_COLUMNS[:10])  # the proportion observer's columns stay first
+    assert list(rows[0])[:10] == list(
+        evaluate.CSV_COLUMNS[:10]
+    )  # the proportion observer's columns stay first
     tables = {r["table"] for r in rows}
     assert tables == {"sweep", "equal_retention", "equal_network_retention"}
     sweep = next(r for r in rows if r["table"] == "sweep" and r["method"] == "ie" and r["style"] == "all")
-    assert float(sweep["network_recognition_mean"]) == pytest.approx(ie[0]["network_recognition"]["mean"], abs=1e-6)
+    assert float(sweep["network_recognition_mean"]) == pytest.approx(
+        ie[0]["network_recognition"]["mean"], abs=1e-6
+    )
     equal = [r for r in rows if r["table"] == "equal_network_retention" and r["method"] == "ie"]
     assert [float(r["network_distance"]) for r in equal] == pytest.approx(
-        [row["network_distance"] for row in data["equal_network_retention"]["rows"]["ie"]], rel=1e-5)
+        [row["network_distance"] for row in data["equal_network_retention"]["rows"]["ie"]], rel=1e-5
+    )
     image = Image.open(paths[2])
     assert image.format == "PNG" and image.size[1] > 900  # the network's row of panels below
 
@@ -275,8 +306,25 @@ def test_report_with_the_network_reads_back(network_sweep, tmp_path):
 def test_evaluate_command_with_the_network(model_file, demo, tmp_path):
     facecore.save_obj(demo[1], tmp_path / "cartoon.obj")
     report = tmp_path / "report"
-    result = run("evaluate", "--network", "--humans", 3, "--texture-humans", 0, "--artistic", tmp_path / "cartoon.obj",
-                 "-t", 1, 0, "--questionnaires", 10, "--model", model_file, "-o", report)
+    result = run(
+        "evaluate",
+        "--network",
+        "--humans",
+        3,
+        "--texture-humans",
+        0,
+        "--artistic",
+        tmp_path / "cartoon.obj",
+        "-t",
+        1,
+        0,
+        "--questionnaires",
+        10,
+        "--model",
+        model_file,
+        "-o",
+        report,
+    )
     assert result.returncode == 0, result.stderr
     assert "the network observer's recognition at equal geometric style retention" in result.stdout
     assert "at equal network style distance" in result.stdout
@@ -293,7 +341,9 @@ def test_evaluate_command_with_the_network(model_file, demo, tmp_path):
 def test_textured_renders_of_textured_humans(model, network, styles):
     # Textured blends split two 1024² textures each (about 1.5 s): 3 humans × 2 styles × every method.
     humans = evaluate.held_out_humans(model, 3, textured=3)
-    run = evaluate.evaluate(model, humans, styles[:2], thresholds=(0.0, 1.0), questionnaires=20, network=network)
+    run = evaluate.evaluate(
+        model, humans, styles[:2], thresholds=(0.0, 1.0), questionnaires=20, network=network
+    )
     assert np.isfinite(run.network_textured_distance).all()
     assert run.network_textured_recognition.shape == run.network_recognition.shape
     linear = run.methods.index("linear")  # at t = 0 the human itself, texture and all: told apart

@@ -1,11 +1,10 @@
 import numpy as np
 import pytest
 import trimesh
+from conftest import diagonal, turned_and_torn
 
 from facecore.blend import IdentityBlend
 from facecore.errors import ParameterError
-
-from conftest import diagonal, turned_and_torn
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +16,9 @@ def blend(model, demo, own_cartoon):
 def test_registered_cartoon_head_is_close_to_its_construction(own_cartoon):
     _, registration, cartoon = own_cartoon
     errors = np.linalg.norm(registration.own_vertices - cartoon, axis=1) / diagonal(cartoon)
-    print(f"cartoon head with eyeballs: median {100 * np.median(errors):.3f} %, p95 {100 * np.percentile(errors, 95):.3f} %")
+    print(
+        f"cartoon head with eyeballs: median {100 * np.median(errors):.3f} %, p95 {100 * np.percentile(errors, 95):.3f} %"
+    )
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
 
 
@@ -35,8 +36,10 @@ def test_lower_t_moves_the_face_without_turning_or_tearing(blend, own_cartoon, t
     result = blend.at(t)
     assert np.abs(result.vertices - face.vertices).max() > 0.1
     turned, least, most = turned_and_torn(face, result, blend.own_mesh.weights)
-    print(f"t={t}: {turned} turned non-degenerate triangles; edges at the edge of the face region "
-          f"stretched {least:.2f}-{most:.2f}")
+    print(
+        f"t={t}: {turned} turned non-degenerate triangles; edges at the edge of the face region "
+        f"stretched {least:.2f}-{most:.2f}"
+    )
     assert turned == 0
     assert most < 2.0
 
@@ -63,8 +66,8 @@ def test_reference_topology_result_is_still_available(blend):
 def textured_own(reference, demo):
     """The demo cartoon re-meshed with a UV layout of its own (the reference chart turned a quarter)
     and its texture turned to match, registered."""
-    from facecore.registration import register
     import facecore
+    from facecore.registration import register
 
     _, cartoon = demo
     vertices, faces = trimesh.remesh.subdivide(cartoon.vertices, cartoon.faces)

@@ -7,11 +7,11 @@ import pytest
 
 pytest.importorskip("pyvistaqt")
 
-import facecore  # noqa: E402
-from app.picker import LandmarkPicker  # noqa: E402
-from facecore.demo import demo_mesh_path  # noqa: E402
-from facecore.landmarks import KEY_LANDMARKS  # noqa: E402
-from facecore.registration import read_landmarks, sidecar_landmarks, sidecar_path  # noqa: E402
+import facecore
+from embody.picker import LandmarkPicker
+from facecore.demo import demo_mesh_path
+from facecore.landmarks import KEY_LANDMARKS
+from facecore.registration import read_landmarks, sidecar_landmarks, sidecar_path
 
 
 def click(qtbot, view, point):
@@ -19,7 +19,7 @@ def click(qtbot, view, point):
 
     x, y = view.display_position(point)
     ratio = view.devicePixelRatioF()
-    position = QtCore.QPoint(int(round(x / ratio)), int(round(view.height() - y / ratio)))
+    position = QtCore.QPoint(round(x / ratio), round(view.height() - y / ratio))
     qtbot.mouseClick(view, QtCore.Qt.MouseButton.LeftButton, pos=position)
 
 

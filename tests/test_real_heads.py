@@ -3,11 +3,10 @@ humans, in their own units, axes, topology (low-poly, split at UV seams) and mat
 
 import numpy as np
 import pytest
+from real_heads import CREATURES, HEADS, head_path, likeness, seam_crack, turned_triangles
 
 import facecore
 from facecore import evaluate
-
-from real_heads import CREATURES, HEADS, head_path, likeness, seam_crack, turned_triangles
 
 pytestmark = pytest.mark.skipif(not HEADS, reason="the real test heads are not in tests/heads")
 
@@ -24,7 +23,7 @@ def registered(model):
 
 
 def test_every_head_registers_without_folds_in_its_own_units(registered):
-    for name, (face, registration) in registered.items():
+    for name, (_face, registration) in registered.items():
         assert registration.face.vertices.shape == (9409, 3), name
         assert registration.relative_distance < 0.01, name
         # The canonical face is at the reference's size whatever the file's units.
@@ -36,7 +35,9 @@ def test_every_head_registers_without_folds_in_its_own_units(registered):
 def test_a_head_as_the_artistic_face(name, registered, model, held_out):
     face, registration = registered[name]
     blend = facecore.IdentityBlend(model, held_out, registration)
-    assert np.abs(blend.at(1.0).vertices - face.vertices).max() <= 1e-9 * face.diagonal, "t = 1 is the artist's mesh"
+    assert np.abs(blend.at(1.0).vertices - face.vertices).max() <= 1e-9 * face.diagonal, (
+        "t = 1 is the artist's mesh"
+    )
     for t in (0.5, 0.0):
         result = blend.at(t)
         assert result.faces is face.faces and result.uv is face.uv
@@ -68,7 +69,7 @@ def test_the_person_is_recognisable_in_the_creature(name, registered, model):
 def render(face, frame, size=(320, 320)):
     import pyvista as pv
 
-    from app.render import add_face
+    from embody.render import add_face
 
     plotter = pv.Plotter(off_screen=True, window_size=size)
     try:
@@ -81,8 +82,9 @@ def render(face, frame, size=(320, 320)):
         plotter.close()
 
 
-@pytest.mark.parametrize("name", [n for n in HEADS if n in ("frankie", "panda3d_panda_classic", "menpo3d_james",
-                                                             "lugaru_wolf")])
+@pytest.mark.parametrize(
+    "name", [n for n in HEADS if n in ("frankie", "panda3d_panda_classic", "menpo3d_james", "lugaru_wolf")]
+)
 def test_colours_survive_the_blend_and_the_export(name, registered, model, held_out, tmp_path):
     """Load → blend at t = 1 → export → load: renders the same as the input (mean per-pixel
     difference at most 2/255), textures and materials kept."""

@@ -48,3 +48,27 @@ def test_topology_check_ignores_triangle_order_but_not_vertices(reference):
 
 def test_identity_model_with_zero_weights_is_the_neutral(reference):
     assert np.allclose(reference.identity_shapes(np.zeros((1, 100)))[0], reference.vertices)
+
+
+def test_facecore_imports_from_a_source_tree_without_an_install():
+    """From the repository root, ``import facecore`` finds the shipped data in ``assets/``
+    (no editable-install finder, no ``facecore/assets`` folder)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = (
+        "import sys\n"
+        "sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]\n"
+        "import facecore\n"
+        "print(facecore.__file__)\n"
+        "print(facecore.load_reference().n_vertices)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    where, vertices = result.stdout.split()
+    assert Path(where).resolve().parent == root / "facecore"
+    assert vertices == "9409"

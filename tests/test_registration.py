@@ -5,6 +5,7 @@ import sys
 import numpy as np
 import pytest
 import trimesh
+from conftest import diagonal
 
 import facecore
 from facecore.dataset import held_out_human
@@ -19,8 +20,6 @@ from facecore.registration import (
 )
 from facecore.skin import skin_texture
 from facecore.texture import full_map
-
-from conftest import diagonal
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +59,10 @@ def test_reference_topology_passes_through_unchanged(demo, reference):
 def test_remeshed_human_with_68_landmarks(remeshed, registered68):
     face, truth, _, _ = remeshed
     errors = relative_errors(registered68, truth)
-    print(f"68 landmarks, {len(face.vertices)} vertices: median {100 * np.median(errors):.3f} %, "
-          f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal")
+    print(
+        f"68 landmarks, {len(face.vertices)} vertices: median {100 * np.median(errors):.3f} %, "
+        f"p95 {100 * np.percentile(errors, 95):.3f} % of the diagonal"
+    )
     assert np.median(errors) <= 0.005 and np.percentile(errors, 95) <= 0.015
     assert registered68.face.vertices.shape == (9409, 3)
 
@@ -132,9 +133,76 @@ def test_bad_landmark_layouts_are_refused(remeshed, reference):
 
 
 # iBUG-68 index of each landmark's mirror image (left and right swapped).
-MIRRORED = [16, 15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 26, 25, 24, 23, 22, 21, 20, 19, 18, 17,
-            27, 28, 29, 30, 35, 34, 33, 32, 31, 45, 44, 43, 42, 47, 46, 39, 38, 37, 36, 41, 40,
-            54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55, 64, 63, 62, 61, 60, 67, 66, 65]
+MIRRORED = [
+    16,
+    15,
+    14,
+    13,
+    12,
+    11,
+    10,
+    9,
+    8,
+    7,
+    6,
+    5,
+    4,
+    3,
+    2,
+    1,
+    0,
+    26,
+    25,
+    24,
+    23,
+    22,
+    21,
+    20,
+    19,
+    18,
+    17,
+    27,
+    28,
+    29,
+    30,
+    35,
+    34,
+    33,
+    32,
+    31,
+    45,
+    44,
+    43,
+    42,
+    47,
+    46,
+    39,
+    38,
+    37,
+    36,
+    41,
+    40,
+    54,
+    53,
+    52,
+    51,
+    50,
+    49,
+    48,
+    59,
+    58,
+    57,
+    56,
+    55,
+    64,
+    63,
+    62,
+    61,
+    60,
+    67,
+    66,
+    65,
+]
 
 
 def test_landmarks_on_the_wrong_features_are_refused(remeshed, reference):
@@ -155,9 +223,14 @@ def test_a_fit_that_does_not_find_a_face_is_refused(remeshed, reference):
     points = np.array([landmarks[i] for i in range(68)])
     torus = trimesh.creation.torus(10.0, 4.0, 64, 32).apply_translation(points.mean(axis=0) - [0, 0, 6.0])
     on_torus, _, _ = trimesh.proximity.closest_point(torus, points)
-    with pytest.raises(RegistrationError, match="did not settle on a face: [0-9]+ % of the face around the landmarks"):
-        register(facecore.Face(torus.vertices, torus.faces, name="torus.obj"), reference,
-                 landmarks=dict(enumerate(on_torus)))
+    with pytest.raises(
+        RegistrationError, match="did not settle on a face: [0-9]+ % of the face around the landmarks"
+    ):
+        register(
+            facecore.Face(torus.vertices, torus.faces, name="torus.obj"),
+            reference,
+            landmarks=dict(enumerate(on_torus)),
+        )
 
 
 def test_tiny_and_degenerate_meshes_are_refused(reference):
@@ -174,8 +247,19 @@ def test_register_command_writes_the_reference_topology(remeshed, tmp_path):
     face, _, landmarks, _ = remeshed
     facecore.save_obj(face, tmp_path / "scan.obj")
     write_landmarks(landmarks, tmp_path / "scan.landmarks.json")
-    result = subprocess.run([sys.executable, "-m", "app.cli", "register", str(tmp_path / "scan.obj"),
-                             "-o", str(tmp_path / "registered.obj")], capture_output=True, text=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "embody",
+            "register",
+            str(tmp_path / "scan.obj"),
+            "-o",
+            str(tmp_path / "registered.obj"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode == 0, result.stderr
     assert "converged" in result.stdout
     registered = facecore.load_face(tmp_path / "registered.obj")
@@ -214,8 +298,12 @@ def test_low_poly_mesh_registers(low_poly, reference):
 
 def test_fragmented_and_non_manifold_meshes_are_refused(reference):
     rng = np.random.default_rng(2)
-    soup = trimesh.util.concatenate([trimesh.creation.icosphere(1, radius=0.3).apply_translation(rng.normal(size=3) * 5)
-                                     for _ in range(30)])
+    soup = trimesh.util.concatenate(
+        [
+            trimesh.creation.icosphere(1, radius=0.3).apply_translation(rng.normal(size=3) * 5)
+            for _ in range(30)
+        ]
+    )
     with pytest.raises(RegistrationError, match="falls apart"):
         register(facecore.Face(soup.vertices, soup.faces, name="soup.obj"), reference, landmarks={})
     # Two extra fins on every edge of a closed box: each edge is shared by four triangles.

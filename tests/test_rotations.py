@@ -36,7 +36,9 @@ def test_polar_rotation_matches_numpy_svd(gradients):
 
 
 def test_reflections_fold_their_sign_into_the_stretch():
-    reflected = np.array([np.diag([1.0, 1.0, -1.0]), np.diag([-2.0, 1.0, 1.0]) @ Rotation.from_rotvec([0, 0.3, 0]).as_matrix()])
+    reflected = np.array(
+        [np.diag([1.0, 1.0, -1.0]), np.diag([-2.0, 1.0, 1.0]) @ Rotation.from_rotvec([0, 0.3, 0]).as_matrix()]
+    )
     rotations, stretches = polar_decompose(reflected)
     assert np.isfinite(rotations).all() and np.isfinite(stretches).all()
     assert np.allclose(np.linalg.det(rotations), 1.0)
@@ -56,18 +58,24 @@ def test_log_matches_scipy_and_is_stable_near_zero_and_pi():
     rng = np.random.default_rng(1)
     axes = rng.standard_normal((2000, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.concatenate([np.logspace(-14, -1, 700), rng.uniform(0.1, 3.0, 600), np.pi - np.logspace(-13, -1, 700)])
+    angles = np.concatenate(
+        [np.logspace(-14, -1, 700), rng.uniform(0.1, 3.0, 600), np.pi - np.logspace(-13, -1, 700)]
+    )
     rotations = Rotation.from_rotvec(axes * angles[:, None]).as_matrix()
     logs = log_rotations(rotations)
     assert np.isfinite(logs).all()
     assert np.allclose(np.linalg.norm(logs, axis=1), angles, atol=1e-7)
     assert np.allclose(exp_rotations(logs), rotations, atol=1e-12)
     away_from_pi = angles < 3.0
-    assert np.allclose(logs[away_from_pi], Rotation.from_matrix(rotations[away_from_pi]).as_rotvec(), atol=1e-12)
+    assert np.allclose(
+        logs[away_from_pi], Rotation.from_matrix(rotations[away_from_pi]).as_rotvec(), atol=1e-12
+    )
 
 
 def test_exact_half_turns_have_finite_logs():
-    half_turns = np.array([np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])])
+    half_turns = np.array(
+        [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    )
     logs = log_rotations(half_turns)
     assert np.allclose(np.linalg.norm(logs, axis=1), np.pi)
     assert np.allclose(exp_rotations(logs), half_turns, atol=1e-12)

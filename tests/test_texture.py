@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 from skimage.color import hsv2rgb, rgb2hsv
@@ -15,9 +17,9 @@ from facecore.texture import (
     fit_texture_space,
     full_map,
     hue_coefficients,
-    upsample,
     synthesise_rgb,
     to_hsv,
+    upsample,
 )
 
 
@@ -53,7 +55,9 @@ def test_fixed_hue_formula_is_hsv_to_rgb():
 
 
 def test_hue_coefficients_equal_the_float32_formula_at_every_hue():
-    hue = np.concatenate([np.random.default_rng(2).random(99_995), [0.0, 1 / 6, 0.5, np.nextafter(1, 0), 1.0, -0.25, 1.75]])
+    hue = np.concatenate(
+        [np.random.default_rng(2).random(99_995), [0.0, 1 / 6, 0.5, np.nextafter(1, 0), 1.0, -0.25, 1.75]]
+    )
     hue = hue.astype(np.float32)
     m = np.mod(np.array([5.0, 3.0, 1.0], np.float32) + hue[:, None] * np.float32(6.0), np.float32(6.0))
     expected = np.clip(np.minimum(m, np.float32(4.0) - m), np.float32(0.0), np.float32(1.0))
@@ -66,7 +70,9 @@ def test_synthesis_without_change_reproduces_the_texture():
     rgb = np.random.default_rng(1).integers(0, 256, (128, 128, 3), dtype=np.uint8)
     hsv = to_hsv(rgb)
     zero = np.zeros((32, 32), np.float32)
-    out = synthesise_rgb(hsv[..., 1], hsv[..., 2], zero, zero, hue_coefficients(hsv[..., 0]), np.empty_like(rgb))
+    out = synthesise_rgb(
+        hsv[..., 1], hsv[..., 2], zero, zero, hue_coefficients(hsv[..., 0]), np.empty_like(rgb)
+    )
     assert np.abs(out.astype(int) - rgb).max() <= 1
 
 
@@ -96,10 +102,16 @@ def test_precomputed_basis_equals_direct_poisson_of_the_blended_field(small_spac
     v_h, v_c = space.project(human), space.project(artistic)
     assert np.allclose(v_h, gradient_space.project(gradient_features(human)), atol=1e-4)
     chosen = np.argsort(-(v_h**2 / space.eigenvalues))[:7]
-    blended = gradient_features(artistic) + (v_h - v_c)[chosen] @ gradient_space.basis[chosen].astype(np.float64)
-    direct = np.stack([domain.integrate(blended[c * edges:(c + 1) * edges, None])[:, 0] for c in (0, 1)])
-    direct -= np.stack([domain.integrate(gradient_features(artistic)[c * edges:(c + 1) * edges, None])[:, 0]
-                        for c in (0, 1)])
+    blended = gradient_features(artistic) + (v_h - v_c)[chosen] @ gradient_space.basis[chosen].astype(
+        np.float64
+    )
+    direct = np.stack([domain.integrate(blended[c * edges : (c + 1) * edges, None])[:, 0] for c in (0, 1)])
+    direct -= np.stack(
+        [
+            domain.integrate(gradient_features(artistic)[c * edges : (c + 1) * edges, None])[:, 0]
+            for c in (0, 1)
+        ]
+    )
     precomputed = np.einsum("k,kcm->cm", (v_h - v_c)[chosen], space.images[chosen].astype(np.float64))
     assert np.abs(direct - precomputed).max() <= 1 / 255
 
@@ -138,7 +150,7 @@ def test_hue_stays_the_artistic_hue_at_every_threshold(textured_pair, demo):
 def test_texture_changes_toward_the_human_as_t_falls(textured_pair, demo):
     human_value = downsample(to_hsv(demo[0].texture)[..., 2], 256)
     changes = [np.abs(textured_pair.texture_change_at(t)).mean() for t in (1.0, 0.5, 0.2, 0.0)]
-    assert changes[0] == 0 and all(a <= b + 1e-12 for a, b in zip(changes, changes[1:])) and changes[-1] > 0
+    assert changes[0] == 0 and all(a <= b + 1e-12 for a, b in itertools.pairwise(changes)) and changes[-1] > 0
     assert np.isfinite(human_value).all()
 
 
@@ -160,7 +172,9 @@ def test_held_out_texture_is_captured_by_its_projection(model, reference):
     errors_full, errors_work = [], []
     for index in range(3):
         vertices = held_out_human(reference, index)
-        texture, _ = skin_texture(vertices, reference.landmarks, layout, texture_seed(index, HELD_OUT_SEED_BASE))
+        texture, _ = skin_texture(
+            vertices, reference.landmarks, layout, texture_seed(index, HELD_OUT_SEED_BASE)
+        )
         split = space.split(texture)
         coefficients = space.project(split.tone)
         change = np.einsum("k,kcm->cm", coefficients, space.images.astype(np.float64))
@@ -168,16 +182,20 @@ def test_held_out_texture_is_captured_by_its_projection(model, reference):
         truth = split.tone[1]
         value += (truth - value).mean()
         errors_work.append(np.abs(value - truth).mean())
-        errors_full.append(np.abs(upsample(space.tone_image(value[None])[0]) - split.value)[layout.mask].mean())
-    print(f"held-out V error from projection: {255 * np.mean(errors_work):.2f}/255 at {space.resolution}², "
-          f"{255 * np.mean(errors_full):.2f}/255 at 1024² (mean abs, {model.n_faces}-face model)")
+        errors_full.append(
+            np.abs(upsample(space.tone_image(value[None])[0]) - split.value)[layout.mask].mean()
+        )
+    print(
+        f"held-out V error from projection: {255 * np.mean(errors_work):.2f}/255 at {space.resolution}², "
+        f"{255 * np.mean(errors_full):.2f}/255 at 1024² (mean abs, {model.n_faces}-face model)"
+    )
     assert np.mean(errors_work) <= 3 / 255
     assert np.mean(errors_full) <= 5 / 255
 
 
 def test_generated_textures_are_valid_srgb_and_deterministic(reference):
     layout = TexelMap.of(reference.uv, reference.faces, 128)
-    first, traits = skin_texture(reference.vertices, reference.landmarks, layout, (5, 5))
+    first, _traits = skin_texture(reference.vertices, reference.landmarks, layout, (5, 5))
     again, _ = skin_texture(reference.vertices, reference.landmarks, layout, (5, 5))
     other, _ = skin_texture(reference.vertices, reference.landmarks, layout, (5, 6))
     assert first.dtype == np.uint8 and first.shape == (128, 128, 3)
@@ -217,8 +235,12 @@ def test_hsv_kernel_matches_scikit_image(demo):
     from facecore.texture import to_hsv
 
     rng = np.random.default_rng(5)
-    for image in (demo[1].texture[..., :3], rng.integers(0, 256, (64, 64, 3)).astype(np.uint8),
-                  np.full((4, 4, 3), 128, np.uint8), np.zeros((2, 2, 3), np.uint8)):
+    for image in (
+        demo[1].texture[..., :3],
+        rng.integers(0, 256, (64, 64, 3)).astype(np.uint8),
+        np.full((4, 4, 3), 128, np.uint8),
+        np.zeros((2, 2, 3), np.uint8),
+    ):
         expected, got = rgb2hsv(image).astype(np.float32), to_hsv(image)
         assert got.dtype == np.float32 and got.shape == image.shape
         assert np.array_equal(expected, got)

@@ -5,7 +5,7 @@ import pytest
 
 pytest.importorskip("pyvistaqt")
 
-from app.window import SLIDER_STEPS, EmbodyWindow  # noqa: E402
+from embody.window import SLIDER_STEPS, EmbodyWindow
 
 
 @pytest.fixture
@@ -30,12 +30,14 @@ def window(qtbot, model, demo, settings):
 @pytest.fixture(autouse=True)
 def no_plotters_left_behind():
     """Every test closes what it opened: no live plotter, no visible window afterwards."""
-    from pyvista.plotting.plotter import _ALL_PLOTTERS
     from PySide6 import QtWidgets
+    from pyvista.plotting.plotter import _ALL_PLOTTERS
 
     yield
     assert not _ALL_PLOTTERS, f"plotters left open: {list(_ALL_PLOTTERS)}"
-    visible = [w for w in QtWidgets.QApplication.topLevelWidgets() if w.isVisible() and isinstance(w, EmbodyWindow)]
+    visible = [
+        w for w in QtWidgets.QApplication.topLevelWidgets() if w.isVisible() and isinstance(w, EmbodyWindow)
+    ]
     assert not visible
 
 
@@ -50,7 +52,7 @@ def test_window_has_three_viewports_and_a_slider(window):
 
 
 def test_moving_the_slider_changes_only_the_result(window, qtbot, demo):
-    human, artistic = demo
+    _human, artistic = demo
     before = np.array(window.result_view.mesh.points)
     texture_before = window.result_view.texture_buffer.copy()
     human_before = np.array(window.human_view.mesh.points)
@@ -70,8 +72,12 @@ def test_moving_the_slider_changes_only_the_result(window, qtbot, demo):
 def test_window_renders_the_faces(window, qtbot):
     window.result_view.render()
     image = window.grab().toImage()
-    pixels = np.array([[image.pixelColor(x, y).red() for x in range(0, image.width(), 8)]
-                       for y in range(0, image.height(), 8)])
+    pixels = np.array(
+        [
+            [image.pixelColor(x, y).red() for x in range(0, image.width(), 8)]
+            for y in range(0, image.height(), 8)
+        ]
+    )
     assert pixels.std() > 10
 
 
@@ -82,8 +88,23 @@ def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tm
     from PIL import Image
 
     target = tmp_path / "window.png"
-    result = subprocess.run([sys.executable, "-m", "app.cli", "screenshot", "-o", str(target), "-t", "0.3",
-                             "--model", str(model_file)], capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "embody",
+            "screenshot",
+            "-o",
+            str(target),
+            "-t",
+            "0.3",
+            "--model",
+            str(model_file),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     image = np.asarray(Image.open(target).convert("RGB"))
     assert image.shape[0] > 300 and image.shape[1] > 900
@@ -97,15 +118,17 @@ def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_fil
     import subprocess
     import sys
 
-    code = ("import sys\n"
-            "from app.cli import entry\n"
-            f"sys.argv = ['embody', '--model', {str(model_file)!r}, '--time-open']\n"
-            "code = entry()\n"
-            "import gc\n"
-            "later = ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'skimage.transform', 'cffi', 'app.picker')\n"
-            "print('later', sorted(m for m in later if m in sys.modules))\n"
-            "print('gc', gc.isenabled(), gc.get_freeze_count() > 100_000)\n"
-            "sys.exit(code)\n")
+    code = (
+        "import sys\n"
+        "from embody.cli import entry\n"
+        f"sys.argv = ['embody', '--model', {str(model_file)!r}, '--time-open']\n"
+        "code = entry()\n"
+        "import gc\n"
+        "later = ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'skimage.transform', 'cffi', 'embody.picker')\n"
+        "print('later', sorted(m for m in later if m in sys.modules))\n"
+        "print('gc', gc.isenabled(), gc.get_freeze_count() > 100_000)\n"
+        "sys.exit(code)\n"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
@@ -121,30 +144,40 @@ def test_opening_a_corrupt_file_shows_an_error_and_keeps_the_face(window, tmp_pa
     monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
     (tmp_path / "broken.obj").write_text("v 0 0 0\nf 1 2 3 4\n")
     before = np.array(window.human_view.mesh.points)
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "broken.obj"), ""))
+    monkeypatch.setattr(
+        QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "broken.obj"), "")
+    )
     assert window.open_face("human") is False
     assert shown and "broken.obj" in shown[0]
     assert np.array_equal(np.array(window.human_view.mesh.points), before)
 
 
 def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, monkeypatch, demo, reference):
-    import facecore
     from PySide6 import QtWidgets
 
+    import facecore
     from facecore.dataset import held_out_human
 
-    other = facecore.Face(held_out_human(reference, 9), reference.faces, reference.uv, demo[0].texture, name="other")
+    other = facecore.Face(
+        held_out_human(reference, 9), reference.faces, reference.uv, demo[0].texture, name="other"
+    )
     facecore.save_obj(other, tmp_path / "other.obj")
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "other.obj"), ""))
+    monkeypatch.setattr(
+        QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "other.obj"), "")
+    )
     assert window.open_face("human") is True
     wait_loaded(window, qtbot)
     assert np.allclose(window.human_view.mesh.points, other.vertices, atol=1e-6)
-    monkeypatch.setattr(QtWidgets.QFileDialog, "getSaveFileName", lambda *a, **k: (str(tmp_path / "out.obj"), ""))
+    monkeypatch.setattr(
+        QtWidgets.QFileDialog, "getSaveFileName", lambda *a, **k: (str(tmp_path / "out.obj"), "")
+    )
     written = window.export_result()
     assert {p.name for p in written} == {"out.obj", "out.mtl", "out.png"}
     assert "map_Kd out.png" in (tmp_path / "out.mtl").read_text()
     again = facecore.load_face(tmp_path / "out.obj")
-    assert np.allclose(again.vertices, 0.01 * window.blend.at(window.threshold).vertices, atol=1e-8), "in metres"
+    assert np.allclose(again.vertices, 0.01 * window.blend.at(window.threshold).vertices, atol=1e-8), (
+        "in metres"
+    )
 
 
 def choose_mode(window, mode: str) -> None:
@@ -153,7 +186,12 @@ def choose_mode(window, mode: str) -> None:
 
 def test_the_imprint_is_the_first_mode_and_the_default(window):
     assert window.mode_box.itemData(0) == "imprint" == window.mode == window.blend.mode
-    assert [window.mode_box.itemData(i) for i in range(window.mode_box.count())] == ["imprint", "ie", "linear", "transfer"]
+    assert [window.mode_box.itemData(i) for i in range(window.mode_box.count())] == [
+        "imprint",
+        "ie",
+        "linear",
+        "transfer",
+    ]
 
 
 def test_mode_switch_changes_the_result(window, qtbot):
@@ -166,11 +204,15 @@ def test_mode_switch_changes_the_result(window, qtbot):
     assert np.abs(np.array(window.result_view.mesh.points) - engineered).max() > 0.01
 
 
-def test_save_session_then_reopen_gives_the_same_result(window, qtbot, tmp_path, model, demo, settings, reference):
+def test_save_session_then_reopen_gives_the_same_result(
+    window, qtbot, tmp_path, model, demo, settings, reference
+):
     import facecore
     from facecore.dataset import held_out_human
 
-    other = facecore.Face(held_out_human(reference, 5), reference.faces, reference.uv, demo[0].texture, name="five")
+    other = facecore.Face(
+        held_out_human(reference, 5), reference.faces, reference.uv, demo[0].texture, name="five"
+    )
     facecore.save_obj(other, tmp_path / "five.obj")
     assert window.open_face("human", str(tmp_path / "five.obj"))
     wait_loaded(window, qtbot)
@@ -239,18 +281,26 @@ def test_a_whole_drag_is_one_undo_step(window, qtbot):
     assert window.threshold == pytest.approx(0.5)
 
 
-def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(window, qtbot, tmp_path, demo, reference):
+def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(
+    window, qtbot, tmp_path, demo, reference
+):
+    from PySide6 import QtCore, QtGui
+
     import facecore
     from facecore.dataset import held_out_human
-    from PySide6 import QtCore, QtGui
 
     other = facecore.Face(held_out_human(reference, 7), reference.faces, reference.uv, demo[0].texture)
     facecore.save_obj(other, tmp_path / "seven.obj")
     mime = QtCore.QMimeData()
     mime.setUrls([QtCore.QUrl.fromLocalFile(str(tmp_path / "seven.obj"))])
     position = QtCore.QPointF(50, 50)
-    drop = QtGui.QDropEvent(position, QtCore.Qt.DropAction.CopyAction, mime, QtCore.Qt.MouseButton.NoButton,
-                            QtCore.Qt.KeyboardModifier.NoModifier)
+    drop = QtGui.QDropEvent(
+        position,
+        QtCore.Qt.DropAction.CopyAction,
+        mime,
+        QtCore.Qt.MouseButton.NoButton,
+        QtCore.Qt.KeyboardModifier.NoModifier,
+    )
     window.human_view.dropEvent(drop)
     wait_loaded(window, qtbot)
     assert np.allclose(np.array(window.human_view.mesh.points), other.vertices, atol=1e-6)
@@ -284,7 +334,7 @@ SESSION_SCRIPT = """
 import sys
 from PySide6 import QtWidgets
 import facecore
-from app.window import EmbodyWindow
+from embody.window import EmbodyWindow
 
 app = QtWidgets.QApplication(sys.argv[:1])
 model = facecore.load_model(sys.argv[1])
@@ -316,9 +366,12 @@ def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tm
     facecore.save_obj(other, tmp_path / "other.obj")
     for run in range(5):
         target = tmp_path / f"run{run}.obj"
-        result = subprocess.run([sys.executable, "-c", SESSION_SCRIPT, str(model_file), str(target),
-                                 str(tmp_path / "other.obj")],
-                                capture_output=True, text=True, timeout=300)
+        result = subprocess.run(
+            [sys.executable, "-c", SESSION_SCRIPT, str(model_file), str(target), str(tmp_path / "other.obj")],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert result.returncode == 0, f"run {run}: exit {result.returncode}\n{result.stderr[-2000:]}"
         assert "closed cleanly" in result.stdout
         assert target.with_suffix(".png").exists()

@@ -42,7 +42,9 @@ def main():
     reference = facecore.load_reference()
     model = load_model(args.model) if args.model else build_model(100)
     face, landmarks = cartoon_head(reference, eye_detail=4)
-    blend = facecore.IdentityBlend(model, facecore.demo_faces()[0], facecore.register(face, reference, landmarks=landmarks))
+    blend = facecore.IdentityBlend(
+        model, facecore.demo_faces()[0], facecore.register(face, reference, landmarks=landmarks)
+    )
     positions = np.linspace(0.0, 1.0, 41)
     blend.own_vertices_at(0.5)
     times = []
@@ -51,13 +53,19 @@ def main():
             blend.own_vertices_at(t)
             times.append(1e3 * blend.timings["own_mesh"])
     print(f"{len(face.vertices)} vertices, {len(face.faces)} triangles")
-    print(f"own-mesh stage of an update: median {np.median(times):.2f} ms, p90 {np.percentile(times, 90):.2f} ms "
-          f"({len(times)} updates)")
+    print(
+        f"own-mesh stage of an update: median {np.median(times):.2f} ms, p90 {np.percentile(times, 90):.2f} ms "
+        f"({len(times)} updates)"
+    )
     for t in (0.0, 0.25, 0.5):
         solid, every, least, most = turned_and_torn(face, blend.at(t), blend.own_mesh.weights)
-        print(f"t={t}: {solid} non-degenerate triangles turned ({every} with slivers); edges where the face "
-              f"region fades stretched {least:.2f}-{most:.2f}")
-    same = np.abs(blend.at(1.0).vertices - face.vertices).max() / np.linalg.norm(np.ptp(face.vertices, axis=0))
+        print(
+            f"t={t}: {solid} non-degenerate triangles turned ({every} with slivers); edges where the face "
+            f"region fades stretched {least:.2f}-{most:.2f}"
+        )
+    same = np.abs(blend.at(1.0).vertices - face.vertices).max() / np.linalg.norm(
+        np.ptp(face.vertices, axis=0)
+    )
     print(f"t=1: largest move {same:.1e} of the diagonal")
 
 

@@ -43,8 +43,12 @@ def refine(vertices, faces, chosen):
     four = count == 3
     one = count == 1
     pieces = [faces[count == 0]]
-    pieces += [np.c_[a, m[:, 0], m[:, 2]][four], np.c_[m[:, 0], b, m[:, 1]][four],
-               np.c_[m[:, 2], m[:, 1], c][four], np.c_[m[:, 0], m[:, 1], m[:, 2]][four]]
+    pieces += [
+        np.c_[a, m[:, 0], m[:, 2]][four],
+        np.c_[m[:, 0], b, m[:, 1]][four],
+        np.c_[m[:, 2], m[:, 1], c][four],
+        np.c_[m[:, 0], m[:, 1], m[:, 2]][four],
+    ]
     for k in range(3):
         at = one & (m[:, k] >= 0)
         first, second, third = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
@@ -70,23 +74,34 @@ def main(repeats):
 
     target = trimesh.Trimesh(face.vertices, face.faces, process=False)
     indices = np.array(sorted(landmarks))
-    scale, rotation, shift = similarity(reference.vertices[reference.landmarks[indices]], truth[reference.landmarks[indices]])
+    scale, rotation, shift = similarity(
+        reference.vertices[reference.landmarks[indices]], truth[reference.landmarks[indices]]
+    )
     source = trimesh.Trimesh(scale * reference.vertices @ rotation.T + shift, reference.faces, process=False)
     steps = [[stiffness, 10.0, 0.5, ITERATIONS_PER_STAGE] for stiffness in STIFFNESS_SCHEDULE]
     started = time.perf_counter()
     amberg = trimesh.registration.nricp_amberg(
-        source, target, source_landmarks=reference.landmarks[indices], target_positions=truth[reference.landmarks[indices]],
+        source,
+        target,
+        source_landmarks=reference.landmarks[indices],
+        target_positions=truth[reference.landmarks[indices]],
         steps=steps,
     )
     amberg_seconds = time.perf_counter() - started
     amberg_error = np.linalg.norm(amberg - truth, axis=1) / diagonal
-    print(f"input: {len(face.vertices)} vertices, {len(face.faces)} triangles, 68 landmarks; "
-          f"schedule {len(STIFFNESS_SCHEDULE)} stages x {ITERATIONS_PER_STAGE} iterations")
-    print(f"embody register: median {np.median(ours):.2f} s, p90 {np.percentile(ours, 90):.2f} s "
-          f"(runs: {', '.join(f'{s:.2f}' for s in ours)}); "
-          f"vertex error median {100 * np.median(error):.3f} %, p95 {100 * np.percentile(error, 95):.3f} %")
-    print(f"trimesh nricp_amberg: {amberg_seconds:.2f} s; vertex error median {100 * np.median(amberg_error):.3f} %, "
-          f"p95 {100 * np.percentile(amberg_error, 95):.3f} %")
+    print(
+        f"input: {len(face.vertices)} vertices, {len(face.faces)} triangles, 68 landmarks; "
+        f"schedule {len(STIFFNESS_SCHEDULE)} stages x {ITERATIONS_PER_STAGE} iterations"
+    )
+    print(
+        f"embody register: median {np.median(ours):.2f} s, p90 {np.percentile(ours, 90):.2f} s "
+        f"(runs: {', '.join(f'{s:.2f}' for s in ours)}); "
+        f"vertex error median {100 * np.median(error):.3f} %, p95 {100 * np.percentile(error, 95):.3f} %"
+    )
+    print(
+        f"trimesh nricp_amberg: {amberg_seconds:.2f} s; vertex error median {100 * np.median(amberg_error):.3f} %, "
+        f"p95 {100 * np.percentile(amberg_error, 95):.3f} %"
+    )
     print(f"speed-up: {amberg_seconds / np.median(ours):.1f}x")
 
 

@@ -30,6 +30,7 @@ Usage::
 Downloads go to ``~/.cache/embody-heads`` (``apt-get download``; run
 ``apt-get update`` once first).  Re-running gives byte-identical files.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,6 +40,7 @@ import shutil
 import struct
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
@@ -100,8 +102,11 @@ def crop(parts, V, keep_vertex):
     for p in parts:
         m = keep_vertex[p.fv].all(1)
         if m.any():
-            out.append(Part(p.material, p.fv[m], None if p.ft is None else p.ft[m],
-                            None if p.fn is None else p.fn[m]))
+            out.append(
+                Part(
+                    p.material, p.fv[m], None if p.ft is None else p.ft[m], None if p.fn is None else p.fn[m]
+                )
+            )
     return out
 
 
@@ -120,7 +125,7 @@ def _compact(parts, attr, n):
 
 
 def fmt(x):
-    return "%.9g" % x
+    return f"{x:.9g}"
 
 
 def write_texture(src, dst_dir, name=None):
@@ -151,13 +156,13 @@ def write_obj(name, V, VT, VN, parts, materials, header, out_dir=None):
     usedv = _compact(parts, "fv", len(V))
     usedt = _compact(parts, "ft", len(VT)) if VT is not None else None
     usedn = _compact(parts, "fn", len(VN)) if VN is not None else None
-    lines = [f"# {l}" for l in header.splitlines()]
+    lines = [f"# {line}" for line in header.splitlines()]
     lines.append(f"mtllib {name}.mtl")
-    lines += ["v %s %s %s" % tuple(map(fmt, v)) for v in V[usedv]]
+    lines += ["v {} {} {}".format(*tuple(map(fmt, v))) for v in V[usedv]]
     if VT is not None:
-        lines += ["vt %s %s" % tuple(map(fmt, t)) for t in np.asarray(VT, np.float64)[usedt]]
+        lines += ["vt {} {}".format(*tuple(map(fmt, t))) for t in np.asarray(VT, np.float64)[usedt]]
     if VN is not None:
-        lines += ["vn %s %s %s" % tuple(map(fmt, n)) for n in np.asarray(VN, np.float64)[usedn]]
+        lines += ["vn {} {} {}".format(*tuple(map(fmt, n))) for n in np.asarray(VN, np.float64)[usedn]]
     for p in parts:
         lines.append(f"g {p.material}")
         lines.append(f"usemtl {p.material}")
@@ -176,15 +181,19 @@ def write_obj(name, V, VT, VN, parts, materials, header, out_dir=None):
     ml = []
     for m in [p.material for p in parts]:
         d = materials.get(m, {})
-        ml += [f"newmtl {m}", "Ka 0 0 0", "Kd %s" % d.get("Kd", "1 1 1"), "Ks 0 0 0", "d 1", "illum 1"]
+        ml += [f"newmtl {m}", "Ka 0 0 0", "Kd {}".format(d.get("Kd", "1 1 1")), "Ks 0 0 0", "d 1", "illum 1"]
         if d.get("map_Kd"):
             ml.append(f"map_Kd {d['map_Kd']}")
         ml.append("")
     with open(os.path.join(out_dir, name + ".mtl"), "w", newline="\n") as f:
         f.write("\n".join(ml))
     nt = sum(len(p.fv) for p in parts)
-    return dict(vertices=int(usedv.sum()), uvs=0 if usedt is None else int(usedt.sum()),
-                triangles=nt, materials=len(parts))
+    return dict(
+        vertices=int(usedv.sum()),
+        uvs=0 if usedt is None else int(usedt.sum()),
+        triangles=nt,
+        materials=len(parts),
+    )
 
 
 def clean_dir(name):
@@ -204,22 +213,47 @@ _IQM_FMT = {0: "i1", 1: "u1", 2: "<i2", 3: "<u2", 4: "<i4", 5: "<u4", 6: "<f2", 
 
 def read_iqm(path):
     """Inter-Quake Model v2: bind-pose mesh (positions, uv, normals, meshes)."""
-    b = open(path, "rb").read()
+    b = Path(path).read_bytes()
     assert b[:16] == b"INTERQUAKEMODEL\0", path
-    keys = ("version filesize flags num_text ofs_text num_meshes ofs_meshes num_vertexarrays "
-            "num_vertexes ofs_vertexarrays num_triangles ofs_triangles ofs_adjacency num_joints "
-            "ofs_joints num_poses ofs_poses num_anims ofs_anims num_frames num_framechannels "
-            "ofs_frames ofs_bounds num_comment ofs_comment num_extensions ofs_extensions").split()
+    keys = [
+        "version",
+        "filesize",
+        "flags",
+        "num_text",
+        "ofs_text",
+        "num_meshes",
+        "ofs_meshes",
+        "num_vertexarrays",
+        "num_vertexes",
+        "ofs_vertexarrays",
+        "num_triangles",
+        "ofs_triangles",
+        "ofs_adjacency",
+        "num_joints",
+        "ofs_joints",
+        "num_poses",
+        "ofs_poses",
+        "num_anims",
+        "ofs_anims",
+        "num_frames",
+        "num_framechannels",
+        "ofs_frames",
+        "ofs_bounds",
+        "num_comment",
+        "ofs_comment",
+        "num_extensions",
+        "ofs_extensions",
+    ]
     H = dict(zip(keys, struct.unpack_from("<27I", b, 16)))
     assert H["version"] == 2
-    text = b[H["ofs_text"]:H["ofs_text"] + H["num_text"]]
+    text = b[H["ofs_text"] : H["ofs_text"] + H["num_text"]]
 
     def s(o):
-        return text[o:text.index(b"\0", o)].decode()
+        return text[o : text.index(b"\0", o)].decode()
 
     meshes = []
     for i in range(H["num_meshes"]):
-        n, m, fv, nv, ft, nt = struct.unpack_from("<6I", b, H["ofs_meshes"] + 24 * i)
+        n, m, _fv, nv, ft, nt = struct.unpack_from("<6I", b, H["ofs_meshes"] + 24 * i)
         meshes.append(dict(name=s(n), material=s(m), first_triangle=ft, num_triangles=nt))
     nv = H["num_vertexes"]
     arrays = {}
@@ -237,11 +271,14 @@ def iqm_head(name, pkg, rel, textures, keep, header_extra="", drop=()):
     meshes, A, tris = read_iqm(path)
     V = A[0].astype(np.float64)
     VT = A[1].astype(np.float64).copy()
-    VT[:, 1] = 1.0 - VT[:, 1]            # IQM: origin top-left; OBJ: bottom-left
+    VT[:, 1] = 1.0 - VT[:, 1]  # IQM: origin top-left; OBJ: bottom-left
     VN = A[2].astype(np.float64)
-    tris = tris[:, [0, 2, 1]].astype(np.int64)   # IQM is clockwise; OBJ counter-clockwise
-    parts = [Part(m["name"], tris[m["first_triangle"]:m["first_triangle"] + m["num_triangles"]])
-             for m in meshes if m["name"] not in drop]
+    tris = tris[:, [0, 2, 1]].astype(np.int64)  # IQM is clockwise; OBJ counter-clockwise
+    parts = [
+        Part(m["name"], tris[m["first_triangle"] : m["first_triangle"] + m["num_triangles"]])
+        for m in meshes
+        if m["name"] not in drop
+    ]
     for p in parts:
         p.ft = p.fv.copy()
         p.fn = p.fv.copy()
@@ -256,9 +293,11 @@ def iqm_head(name, pkg, rel, textures, keep, header_extra="", drop=()):
         mats[mesh] = dict(map_Kd=t)
         if note:
             notes.append(f"{t}: {note}")
-    hdr = (f"{name}: head cut from {pkg} {PACKAGES[pkg]} /{rel}\n"
-           f"converted from IQM (bind pose) by tools/heads_debian.py; coordinates as in the IQM file\n"
-           + header_extra)
+    hdr = (
+        f"{name}: head cut from {pkg} {PACKAGES[pkg]} /{rel}\n"
+        f"converted from IQM (bind pose) by tools/heads_debian.py; coordinates as in the IQM file\n"
+        + header_extra
+    )
     st = write_obj(name, V, VT, VN, [p for p in parts], mats, hdr)
     st["notes"] = notes
     return st
@@ -268,9 +307,13 @@ def head_frankie():
     # Frankie the flying squirrel (Yo Frankie!), Z up, faces -Y, model units
     # are Blender units (the Cube 2 cfg scales by 6500 %).
     return iqm_head(
-        "frankie", "cube2-data", "usr/share/games/cube2/packages/models/frankie/Frankie.iqm",
-        {"Body": "flyingsquirrel_skin_col.jpg"}, drop=("Tail",),
-        keep=lambda V: (V[:, 2] > NECK["frankie"]) & (np.abs(V[:, 0]) < 0.135))
+        "frankie",
+        "cube2-data",
+        "usr/share/games/cube2/packages/models/frankie/Frankie.iqm",
+        {"Body": "flyingsquirrel_skin_col.jpg"},
+        drop=("Tail",),
+        keep=lambda V: (V[:, 2] > NECK["frankie"]) & (np.abs(V[:, 0]) < 0.135),
+    )
 
 
 def head_snoutx10k():
@@ -278,22 +321,28 @@ def head_snoutx10k():
     # faces +X; the cfg scales by 800 %.  Neck plane tilted (front-low to
     # back-high) so the helmet and snout stay and the collar/backpack go.
     return iqm_head(
-        "snoutx10k", "cube2-data", "usr/share/games/cube2/packages/models/snoutx10k/snoutx10k.iqm",
+        "snoutx10k",
+        "cube2-data",
+        "usr/share/games/cube2/packages/models/snoutx10k/snoutx10k.iqm",
         {"Lower": "lower.jpg", "Upper": "upper.jpg"},
-        keep=lambda V: (V[:, 2] > 6.15 + 0.794 * np.maximum(0.325 - V[:, 0], 0))
-        & (np.abs(V[:, 1]) < 0.8) & (V[:, 0] > -0.8))
+        keep=lambda V: (
+            (V[:, 2] > 6.15 + 0.794 * np.maximum(0.325 - V[:, 0], 0))
+            & (np.abs(V[:, 1]) < 0.8)
+            & (V[:, 0] > -0.8)
+        ),
+    )
 
 
 # ---------------------------------------------------------------- Lugaru
 def read_solid(path):
     """Lugaru .solid: big-endian; nv, nt (int16); nv*xyz float32; per triangle
     6 int16 (vertex indices at 0,2,4), 3 float32 u, 3 float32 v (per corner)."""
-    b = open(path, "rb").read()
+    b = Path(path).read_bytes()
     nv, nt = struct.unpack_from(">hh", b, 0)
     V = np.frombuffer(b, ">f4", nv * 3, 4).reshape(nv, 3).astype(np.float64)
     rec = np.frombuffer(b, np.dtype([("i", ">i2", 6), ("u", ">f4", 3), ("v", ">f4", 3)]), nt, 4 + 12 * nv)
     tri = rec["i"][:, ::2].astype(np.int64)
-    uv = np.stack([rec["u"], rec["v"]], -1).astype(np.float64)   # (nt, 3, 2)
+    uv = np.stack([rec["u"], rec["v"]], -1).astype(np.float64)  # (nt, 3, 2)
     assert len(b) == 4 + 12 * nv + 36 * nt
     return V, tri, uv
 
@@ -316,21 +365,31 @@ def lugaru_head(name, model, texture, keep):
     parts = crop([Part(mat, fv, ft)], V, keep(V))
     d = clean_dir(name)
     t, note = write_texture(os.path.join(base, texture), d)
-    hdr = (f"{name}: head cut from lugaru-data {PACKAGES['lugaru-data']} /usr/share/games/lugaru/{model}\n"
-           "converted from Lugaru .solid by tools/heads_debian.py; coordinates as in the .solid file")
+    hdr = (
+        f"{name}: head cut from lugaru-data {PACKAGES['lugaru-data']} /usr/share/games/lugaru/{model}\n"
+        "converted from Lugaru .solid by tools/heads_debian.py; coordinates as in the .solid file"
+    )
     st = write_obj(name, V, VT, None, parts, {mat: dict(map_Kd=t)}, hdr)
     st["notes"] = [note] if note else []
     return st
 
 
 def head_lugaru_rabbit():
-    return lugaru_head("lugaru_rabbit", "Models/Body.solid", "Textures/FurBrownWhite.jpg",
-                       keep=lambda V: V[:, 1] < NECK["lugaru_rabbit"])
+    return lugaru_head(
+        "lugaru_rabbit",
+        "Models/Body.solid",
+        "Textures/FurBrownWhite.jpg",
+        keep=lambda V: V[:, 1] < NECK["lugaru_rabbit"],
+    )
 
 
 def head_lugaru_wolf():
-    return lugaru_head("lugaru_wolf", "Models/Wolf.solid", "Textures/FurWolfGrey.jpg",
-                       keep=lambda V: V[:, 1] < NECK["lugaru_wolf"])
+    return lugaru_head(
+        "lugaru_wolf",
+        "Models/Wolf.solid",
+        "Textures/FurWolfGrey.jpg",
+        keep=lambda V: V[:, 1] < NECK["lugaru_wolf"],
+    )
 
 
 # ------------------------------------------------------------------- MD2
@@ -339,8 +398,9 @@ def read_md2(data, frame=0):
     st indices; returns V, tri_xyz, tri_st, ST (s/skinwidth, t/skinheight)."""
     h = struct.unpack_from("<4s16i", data, 0)
     assert h[0] == b"IDP2" and h[1] == 8
-    (skinw, skinh, framesize, _nskins, nxyz, nst, ntris, _ngl, nframes,
-     _oskins, ost, otris, oframes) = h[2:15]
+    (skinw, skinh, framesize, _nskins, nxyz, nst, ntris, _ngl, _nframes, _oskins, ost, otris, oframes) = h[
+        2:15
+    ]
     st = np.frombuffer(data, "<i2", 2 * nst, ost).reshape(nst, 2).astype(np.float64)
     tr = np.frombuffer(data, "<i2", 6 * ntris, otris).reshape(ntris, 6).astype(np.int64)
     off = oframes + frame * framesize
@@ -348,12 +408,13 @@ def read_md2(data, frame=0):
     trans = np.array(struct.unpack_from("<3f", data, off + 12), np.float64)
     vb = np.frombuffer(data, "u1", 4 * nxyz, off + 40).reshape(nxyz, 4)[:, :3].astype(np.float64)
     V = vb * scale + trans
-    ST = np.c_[st[:, 0] / skinw, 1.0 - st[:, 1] / skinh]   # MD2 t: top origin
+    ST = np.c_[st[:, 0] / skinw, 1.0 - st[:, 1] / skinh]  # MD2 t: top origin
     return V, tr[:, :3], tr[:, 3:], ST
 
 
 def ufoai_member(name):
     import zipfile
+
     root = package_root("ufoai-data")
     with zipfile.ZipFile(os.path.join(root, "usr/share/games/ufoai/base/0models.pk3")) as z:
         return z.read(name)
@@ -362,7 +423,7 @@ def ufoai_member(name):
 def md2_head(name, member, skin, flip=True):
     data = ufoai_member(member)
     V, fv, ft, ST = read_md2(data)
-    if flip:   # MD2 triangles are clockwise; make them counter-clockwise
+    if flip:  # MD2 triangles are clockwise; make them counter-clockwise
         fv, ft = fv[:, [0, 2, 1]], ft[:, [0, 2, 1]]
     mat = os.path.splitext(os.path.basename(skin))[0]
     parts = [Part(mat, fv, ft)]
@@ -372,8 +433,10 @@ def md2_head(name, member, skin, flip=True):
         f.write(ufoai_member(skin))
     t, note = write_texture(tmp, d, os.path.basename(skin))
     os.remove(tmp)
-    hdr = (f"{name}: from ufoai-data {PACKAGES['ufoai-data']} /usr/share/games/ufoai/base/0models.pk3:{member}\n"
-           "converted from MD2 (frame 0) by tools/heads_debian.py; coordinates as decoded from the MD2")
+    hdr = (
+        f"{name}: from ufoai-data {PACKAGES['ufoai-data']} /usr/share/games/ufoai/base/0models.pk3:{member}\n"
+        "converted from MD2 (frame 0) by tools/heads_debian.py; coordinates as decoded from the MD2"
+    )
     st = write_obj(name, V, ST, None, parts, {mat: dict(map_Kd=t)}, hdr)
     st["notes"] = [note] if note else []
     return st
@@ -381,13 +444,15 @@ def md2_head(name, member, skin, flip=True):
 
 def head_ufoai_soldier_m01():
     # a separate head model (the game attaches it to the body at a tag): no crop
-    return md2_head("ufoai_soldier_m01", "models/soldiers/male/head01.md2",
-                    "models/soldiers/male/head01a.png")
+    return md2_head(
+        "ufoai_soldier_m01", "models/soldiers/male/head01.md2", "models/soldiers/male/head01a.png"
+    )
 
 
 def head_ufoai_soldier_f09():
-    return md2_head("ufoai_soldier_f09", "models/soldiers/female/head09.md2",
-                    "models/soldiers/female/head09a.png")
+    return md2_head(
+        "ufoai_soldier_f09", "models/soldiers/female/head09.md2", "models/soldiers/female/head09a.png"
+    )
 
 
 NECK = {

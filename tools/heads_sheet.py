@@ -14,11 +14,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-import facecore  # noqa: E402
-from facecore import evaluate  # noqa: E402
 from real_heads import HEADS, head_path  # noqa: E402
 
-from app.render import render_sheet, save_png  # noqa: E402
+import facecore  # noqa: E402
+from embody.render import render_sheet, save_png  # noqa: E402
+from facecore import evaluate  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -27,7 +27,9 @@ def parse_obj(path):
             elif line.startswith("vt "):
                 uvs.append(line.split()[1:3])
             elif line.startswith("f "):
-                faces.append([tuple(int(i) - 1 for i in corner.split("/")[:2]) for corner in line.split()[1:]])
+                faces.append(
+                    [tuple(int(i) - 1 for i in corner.split("/")[:2]) for corner in line.split()[1:]]
+                )
     return np.array(positions, float), np.array(uvs, float), faces
 
 

@@ -12,7 +12,9 @@ if __name__ == "__main__":
     reference = load_reference()
     human, artistic = make_demo_faces(reference)
     folder = Path(__file__).resolve().parents[1] / "assets"
-    np.savez_compressed(folder / DEMO_ASSET, human=human.astype(np.float32), artistic=artistic.astype(np.float32))
+    np.savez_compressed(
+        folder / DEMO_ASSET, human=human.astype(np.float32), artistic=artistic.astype(np.float32)
+    )
     for name, texture in zip(DEMO_TEXTURES, make_demo_textures(reference, human, artistic)):
         Image.fromarray(texture).save(folder / name, optimize=True)
     for name in (DEMO_ASSET, *DEMO_TEXTURES):

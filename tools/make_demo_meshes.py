@@ -47,10 +47,16 @@ def face_colours(reference, face_vertices, seed, hue=None, saturation=1.0, lift=
 
 def finish(reference, sculpted_head, colours_face, triangles, eyes, name):
     head = head_mesh(reference, sculpted_head)
-    colours = np.vstack([colours_face, np.tile(np.median(colours_face, axis=0), (len(sculpted_head) - 9409, 1))])
+    colours = np.vstack(
+        [colours_face, np.tile(np.median(colours_face, axis=0), (len(sculpted_head) - 9409, 1))]
+    )
     low = head.simplify_quadric_decimation(face_count=triangles)
     _, nearest = trimesh.proximity.ProximityQuery(head).vertex(low.vertices)
-    parts = [trimesh.Trimesh(low.vertices, low.faces, vertex_colors=colours[nearest].astype(np.uint8), process=False)]
+    parts = [
+        trimesh.Trimesh(
+            low.vertices, low.faces, vertex_colors=colours[nearest].astype(np.uint8), process=False
+        )
+    ]
     if eyes:
         marks = sculpted_head[reference.landmarks]
         for eye in EYE_LANDMARKS:
@@ -71,14 +77,17 @@ def finish(reference, sculpted_head, colours_face, triangles, eyes, name):
 def main():
     reference = load_reference()
     FOLDER.mkdir(exist_ok=True)
-    (FOLDER / "__init__.py").write_text('"""Demo faces in topologies of their own (made by tools/make_demo_meshes.py)."""\n')
+    (FOLDER / "__init__.py").write_text(
+        '"""Demo faces in topologies of their own (made by tools/make_demo_meshes.py)."""\n'
+    )
     for index, (name, (sculpt, triangles, hue, saturation, lift)) in enumerate(STYLES.items()):
         head = sculpt(reference, reference.head_vertices.copy())
         colours = face_colours(reference, head[:9409], (4242, index), hue, saturation, lift)
         finish(reference, head, colours, triangles, True, name)
     human_index = 11
     human = reference.identity_shapes(
-        np.random.default_rng(HELD_OUT_SEED_BASE + human_index).standard_normal((1, 100)), head=True)[0]
+        np.random.default_rng(HELD_OUT_SEED_BASE + human_index).standard_normal((1, 100)), head=True
+    )[0]
     assert np.allclose(human[:9409], held_out_human(reference, human_index))
     colours = face_colours(reference, human[:9409], texture_seed(human_index, HELD_OUT_SEED_BASE))
     finish(reference, human, colours, 16000, False, "human")

@@ -28,18 +28,18 @@ from pathlib import Path
 # Run as a script, the folder on sys.path is tools/: put this checkout's packages first.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numba  # noqa: E402
-import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
-from PIL import Image  # noqa: E402
-from threadpoolctl import threadpool_limits  # noqa: E402
+import numba
+import numpy as np
+import trimesh
+from PIL import Image
+from threadpoolctl import threadpool_limits
 
-import facecore  # noqa: E402
-from facecore import crowd, meshio  # noqa: E402
-from facecore.dataset import HELD_OUT_SEED_BASE, held_out_human  # noqa: E402
-from facecore.model import cache_path, read_model  # noqa: E402
-from facecore.skin import skin_colours, skin_texture, texture_seed  # noqa: E402
-from facecore.texture import full_map, synthesise_rgb  # noqa: E402
+import facecore
+from facecore import crowd, meshio
+from facecore.dataset import HELD_OUT_SEED_BASE, held_out_human
+from facecore.model import cache_path, read_model
+from facecore.skin import skin_colours, skin_texture, texture_seed
+from facecore.texture import full_map, synthesise_rgb
 
 
 def timed(function, repeats):
@@ -50,7 +50,11 @@ def timed(function, repeats):
         result = function()
         times.append(time.perf_counter() - started)
     times = 1000 * np.array(times)
-    return {"median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)), "n": repeats}, result
+    return {
+        "median_ms": float(np.median(times)),
+        "p90_ms": float(np.percentile(times, 90)),
+        "n": repeats,
+    }, result
 
 
 def stages(model, style, t, repeats):
@@ -61,29 +65,46 @@ def stages(model, style, t, repeats):
     counter = iter(range(10_000))
     out["shape"], vertices = timed(lambda: held_out_human(reference, next(counter)), repeats)
     out["skin_working_resolution"], _ = timed(
-        lambda: skin_colours(vertices, reference.landmarks, work, texture_seed(1, HELD_OUT_SEED_BASE)), repeats)
+        lambda: skin_colours(vertices, reference.landmarks, work, texture_seed(1, HELD_OUT_SEED_BASE)),
+        repeats,
+    )
     out["skin_1024"], (skin, _) = timed(
-        lambda: skin_texture(vertices, reference.landmarks, full_map(), texture_seed(1, HELD_OUT_SEED_BASE)), 3)
+        lambda: skin_texture(vertices, reference.landmarks, full_map(), texture_seed(1, HELD_OUT_SEED_BASE)),
+        3,
+    )
     human = facecore.Face(vertices, reference.faces, reference.uv, skin, name="held-out 1024")
-    out["identity_blend_construct"], blend = timed(lambda: facecore.IdentityBlend(model, human, style.artistic), 3)
+    out["identity_blend_construct"], _blend = timed(
+        lambda: facecore.IdentityBlend(model, human, style.artistic), 3
+    )
     out["identity_blend_at"], _ = timed(lambda: facecore.IdentityBlend(model, human, style.artistic).at(t), 3)
 
     out["features_and_repair"], repaired = timed(lambda: model.identity_features(vertices), repeats)
     out["projection_geometry"], _ = timed(
-        lambda: [model.spaces[n].project(repaired.space(n)) for n in ("logR", "S")], repeats)
+        lambda: [model.spaces[n].project(repaired.space(n)) for n in ("logR", "S")], repeats
+    )
     tone = np.stack(crowd._saturation_value(crowd._skin_bytes(vertices, model, 1)))
     out["projection_texture"], _ = timed(lambda: model.texture.project(tone), repeats)
     out["selection_and_solve"], _ = timed(lambda: style._vertices(vertices, t), repeats)
     change = style._texture_change(tone, t)
     image = np.empty(style.texture.saturation.shape + (3,), np.uint8)
-    out["texture_synthesis"], _ = timed(lambda: synthesise_rgb(
-        style.texture.saturation, style.texture.value, change[0], change[1], style._hue_coefficients, image), repeats)
+    out["texture_synthesis"], _ = timed(
+        lambda: synthesise_rgb(
+            style.texture.saturation,
+            style.texture.value,
+            change[0],
+            change[1],
+            style._hue_coefficients,
+            image,
+        ),
+        repeats,
+    )
     out["character_total"], face = timed(lambda: style.sampled_character(next(counter), t), repeats)
     out["preview"], _ = timed(lambda: crowd._preview(face), repeats)
 
     def trimesh_obj():
-        mesh = trimesh.Trimesh(face.vertices, face.faces, visual=trimesh.visual.TextureVisuals(uv=face.uv),
-                               process=False)
+        mesh = trimesh.Trimesh(
+            face.vertices, face.faces, visual=trimesh.visual.TextureVisuals(uv=face.uv), process=False
+        )
         return trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=True, digits=10)
 
     out["obj_text_trimesh"], _ = timed(trimesh_obj, max(3, repeats // 3))
@@ -92,6 +113,7 @@ def stages(model, style, t, repeats):
     out["obj_text_vectorised"], _ = timed(lambda: meshio._obj_files(face, Path("x.obj"), 0), repeats)
     png = {}
     for level in (1, 6):
+
         def pillow(level=level):
             stream = io.BytesIO()
             Image.fromarray(face.texture).save(stream, format="PNG", compress_level=level)
@@ -106,12 +128,15 @@ def stages(model, style, t, repeats):
         png[f"zlib_{level}"]["bytes"] = len(data)
         meshio._fast_zlib = fast
         if fast is not None and level in meshio.FAST_ZLIB_LEVELS:
-            png[f"isal_{level}"], data = timed(lambda level=level: meshio.png_bytes(face.texture, level), repeats)
+            png[f"isal_{level}"], data = timed(
+                lambda level=level: meshio.png_bytes(face.texture, level), repeats
+            )
             png[f"isal_{level}"]["bytes"] = len(data)
     out["png"] = png
     with tempfile.TemporaryDirectory() as folder:
-        out["save_obj_level_1"], _ = timed(lambda: facecore.save_obj(face, Path(folder) / "c.obj", png_level=1),
-                                           repeats)
+        out["save_obj_level_1"], _ = timed(
+            lambda: facecore.save_obj(face, Path(folder) / "c.obj", png_level=1), repeats
+        )
     return out
 
 
@@ -140,7 +165,7 @@ def startup(model):
 
 def sheet(model, style, count, t):
     """The contact sheet of ``count`` characters: rendering and PNG writing, once."""
-    from app.render import render_crowd
+    from embody.render import render_crowd
 
     seen = {}
 
@@ -171,16 +196,27 @@ def crowds(model, style, count, t, rounds):
             # CPU time of this process and of the (joined) workers: what the characters cost
             # however many other processes share the cores.
             cpu = sum(after[i] - before[i] for i in range(4))
-            runs[workers].append({"characters_per_second": result.characters_per_second, "seconds": result.seconds,
-                                  "workers": result.workers, "load_average_before": load,
-                                  "cpu_ms_per_character": 1000 * cpu / count})
+            runs[workers].append(
+                {
+                    "characters_per_second": result.characters_per_second,
+                    "seconds": result.seconds,
+                    "workers": result.workers,
+                    "load_average_before": load,
+                    "cpu_ms_per_character": 1000 * cpu / count,
+                }
+            )
     summary = {}
     for workers, items in runs.items():
         rates = np.array([item["characters_per_second"] for item in items])
         cpu = np.array([item["cpu_ms_per_character"] for item in items])
         # p90 of the run time, as a rate: the 10th percentile of characters per second.
-        summary[workers] = {"median": float(np.median(rates)), "p90": float(np.percentile(rates, 10)),
-                            "min": float(rates.min()), "cpu_ms_per_character": float(np.median(cpu)), "runs": items}
+        summary[workers] = {
+            "median": float(np.median(rates)),
+            "p90": float(np.percentile(rates, 10)),
+            "min": float(rates.min()),
+            "cpu_ms_per_character": float(np.median(cpu)),
+            "runs": items,
+        }
     return summary
 
 
@@ -191,13 +227,18 @@ def main():
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("-t", type=float, default=0.2)
     parser.add_argument("--skip", nargs="*", default=[], choices=["stages", "startup", "crowds", "sheet"])
-    parser.add_argument("--no-isal", action="store_true", help="crowds with zlib's deflate even if isal is installed")
+    parser.add_argument(
+        "--no-isal", action="store_true", help="crowds with zlib's deflate even if isal is installed"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     model = facecore.load_model()
     style = crowd.CrowdStyle(model, facecore.demo_faces()[1])
-    report = {"load_average": os.getloadavg(), "isal": meshio._fast_zlib is not None,
-              "threading_layer_forced": numba.config.THREADING_LAYER}
+    report = {
+        "load_average": os.getloadavg(),
+        "isal": meshio._fast_zlib is not None,
+        "threading_layer_forced": numba.config.THREADING_LAYER,
+    }
     if "stages" not in args.skip:
         numba.set_num_threads(1)
         with threadpool_limits(1):
@@ -221,16 +262,24 @@ def main():
             for stage, numbers in value.items():
                 if stage == "png":
                     for codec, n in numbers.items():
-                        print(f"  png {codec:>9}: {n['median_ms']:8.1f} / {n['p90_ms']:8.1f} ms  {n['bytes']:>9,d} bytes")
+                        print(
+                            f"  png {codec:>9}: {n['median_ms']:8.1f} / {n['p90_ms']:8.1f} ms  {n['bytes']:>9,d} bytes"
+                        )
                 else:
-                    print(f"  {stage:>27}: {numbers['median_ms']:8.1f} / {numbers['p90_ms']:8.1f} ms (n={numbers['n']})")
+                    print(
+                        f"  {stage:>27}: {numbers['median_ms']:8.1f} / {numbers['p90_ms']:8.1f} ms (n={numbers['n']})"
+                    )
         elif name == "crowds":
             for workers, numbers in value.items():
-                rates = ", ".join(f"{r['characters_per_second']:.1f} (load {r['load_average_before']:.1f})"
-                                  for r in numbers["runs"])
-                print(f"  {args.humans} humans, {workers} worker(s): median {numbers['median']:.1f}, "
-                      f"p90 (slow) {numbers['p90']:.1f} characters/s, {numbers['cpu_ms_per_character']:.0f} CPU ms "
-                      f"a character  [{rates}]")
+                rates = ", ".join(
+                    f"{r['characters_per_second']:.1f} (load {r['load_average_before']:.1f})"
+                    for r in numbers["runs"]
+                )
+                print(
+                    f"  {args.humans} humans, {workers} worker(s): median {numbers['median']:.1f}, "
+                    f"p90 (slow) {numbers['p90']:.1f} characters/s, {numbers['cpu_ms_per_character']:.0f} CPU ms "
+                    f"a character  [{rates}]"
+                )
         else:
             print(f"{name}: {value}")
 

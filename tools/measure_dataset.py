@@ -26,7 +26,11 @@ VARIANTS = (("uniform", "keep"), ("area", "keep"), ("uniform", "repair"), ("area
 
 def measure(model, humans):
     area = model.rest.areas / model.rest.areas.mean()
-    rows = {"weighted_residual": {"logR": [], "S": []}, "plain_residual": {"logR": [], "S": []}, "vertex_rms": []}
+    rows = {
+        "weighted_residual": {"logR": [], "S": []},
+        "plain_residual": {"logR": [], "S": []},
+        "vertex_rms": [],
+    }
     for truth in humans:
         raw = model.features(truth)
         used = model.identity_features(truth)
@@ -39,7 +43,9 @@ def measure(model, humans):
             rows["weighted_residual"][name].append(
                 float(np.sqrt((metric * (x - fit) ** 2).sum() / (metric * (x - space.mean) ** 2).sum()))
             )
-            rows["plain_residual"][name].append(float(np.linalg.norm(x - fit) / np.linalg.norm(x - space.mean)))
+            rows["plain_residual"][name].append(
+                float(np.linalg.norm(x - fit) / np.linalg.norm(x - space.mean))
+            )
             projected[name] = fit.reshape(-1, width)
         rebuilt = model.reconstruct(GeometryFeatures(projected["logR"], projected["S"]), truth.mean(axis=0))
         diagonal = np.linalg.norm(truth.max(0) - truth.min(0))

@@ -23,9 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from real_heads import HEADS, head_path, likeness, seam_crack, turned_triangles  # noqa: E402
+
 import facecore  # noqa: E402
 from facecore import evaluate  # noqa: E402
-from real_heads import HEADS, head_path, likeness, seam_crack, turned_triangles  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -44,17 +45,25 @@ def main(argv=None) -> int:
         started = time.perf_counter()
         registration = facecore.register(face, model, path=path)
         seconds = time.perf_counter() - started
-        row = {"name": name, "vertices": len(face.vertices), "triangles": len(face.faces),
-               "landmarks": len(facecore.read_landmarks(facecore.registration.sidecar_path(path))),
-               "frame": registration.frame.describe(), "register_s": round(seconds, 2),
-               "folds_relaxed": registration.turned,
-               "fit_distance_pct": round(100 * registration.relative_distance, 3)}
+        row = {
+            "name": name,
+            "vertices": len(face.vertices),
+            "triangles": len(face.faces),
+            "landmarks": len(facecore.read_landmarks(facecore.registration.sidecar_path(path))),
+            "frame": registration.frame.describe(),
+            "register_s": round(seconds, 2),
+            "folds_relaxed": registration.turned,
+            "fit_distance_pct": round(100 * registration.relative_distance, 3),
+        }
         kwargs = {} if args.mode is None else {"mode": args.mode}
         blend = facecore.IdentityBlend(model, humans[0], registration, **kwargs)
         for t in (1.0, 0.5, 0.0):
             own = blend.at(t).vertices
-            row[f"t{t:g}"] = {"turned": turned_triangles(face, own), "crack_pct": round(100 * seam_crack(face, own), 5),
-                              "size_ratio": round(float(np.linalg.norm(np.ptp(own, axis=0)) / face.diagonal), 4)}
+            row[f"t{t:g}"] = {
+                "turned": turned_triangles(face, own),
+                "crack_pct": round(100 * seam_crack(face, own), 5),
+                "size_ratio": round(float(np.linalg.norm(np.ptp(own, axis=0)) / face.diagonal), 4),
+            }
         rates, to_creature, to_human = likeness(model, registration, humans, **kwargs)
         row["likeness_pct"] = round(100 * float(rates.mean()), 1)
         row["likeness_std"] = round(100 * float(rates.std()), 1)

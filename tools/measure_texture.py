@@ -26,8 +26,12 @@ def main(n_faces, resolutions):
     reference = load_reference()
     faces = sample_humans(reference, n_faces)
     layout = full_map()
-    held = [skin_texture(held_out_human(reference, i), reference.landmarks, layout, texture_seed(i, HELD_OUT_SEED_BASE))[0]
-            for i in range(HELD_OUT)]
+    held = [
+        skin_texture(
+            held_out_human(reference, i), reference.landmarks, layout, texture_seed(i, HELD_OUT_SEED_BASE)
+        )[0]
+        for i in range(HELD_OUT)
+    ]
     results = []
     for resolution in resolutions:
         started = time.perf_counter()
@@ -47,13 +51,23 @@ def main(n_faces, resolutions):
             full_errors.append(np.abs(full - split.value)[layout.mask].mean() * 255)
         size_mb = (space.images.nbytes + space.projectors.nbytes) / 1e6
         share = float(space.eigenvalues[:10].sum() / space.eigenvalues.sum())
-        result = dict(faces=n_faces, resolution=resolution, generate_s=generated, build_s=built, size_mb=size_mb,
-                      v_error_work=float(np.mean(work_errors)), v_error_full=float(np.mean(full_errors)),
-                      first10_share=share)
+        result = dict(
+            faces=n_faces,
+            resolution=resolution,
+            generate_s=generated,
+            build_s=built,
+            size_mb=size_mb,
+            v_error_work=float(np.mean(work_errors)),
+            v_error_full=float(np.mean(full_errors)),
+            first10_share=share,
+        )
         results.append(result)
-        print(f"N={n_faces} R={resolution:4d}: build {built:5.1f} s (textures {generated:.1f} s), {size_mb:5.0f} MB, "
-              f"held-out V error {result['v_error_work']:.2f}/255 at {resolution}², {result['v_error_full']:.2f}/255 "
-              f"at 1024²; first 10 components {100 * share:.0f} %", flush=True)
+        print(
+            f"N={n_faces} R={resolution:4d}: build {built:5.1f} s (textures {generated:.1f} s), {size_mb:5.0f} MB, "
+            f"held-out V error {result['v_error_work']:.2f}/255 at {resolution}², {result['v_error_full']:.2f}/255 "
+            f"at 1024²; first 10 components {100 * share:.0f} %",
+            flush=True,
+        )
     print(json.dumps(results))
 
 

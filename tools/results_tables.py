@@ -20,11 +20,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from facecore.blend import DEFAULT_MODE, MODE_LABELS  # noqa: E402
-from facecore.evaluate import EQUAL_RETENTION_LEVELS  # noqa: E402
+from facecore.blend import DEFAULT_MODE, MODE_LABELS
+from facecore.evaluate import EQUAL_RETENTION_LEVELS
 
 OBSERVERS = (("recognition", "proportion observer"), ("network_recognition", "face-recognition network"))
-MEASURES = (("geometry_distance", "geometric distance", 100.0, "%"), ("network_distance", "network distance", 1.0, ""))
+MEASURES = (
+    ("geometry_distance", "geometric distance", 100.0, "%"),
+    ("network_distance", "network distance", 1.0, ""),
+)
 BASELINES = ("linear", "transfer")
 
 
@@ -35,7 +38,9 @@ def equal_levels(distance: np.ndarray, rates: np.ndarray, styles: list[int]):
     """
     mean_distance = distance[:, styles].mean(axis=(1, 2))
     mean_rates = rates[:, :, styles].mean(axis=2)
-    levels = mean_distance.max(axis=1).min() * np.arange(1, EQUAL_RETENTION_LEVELS + 1) / EQUAL_RETENTION_LEVELS
+    levels = (
+        mean_distance.max(axis=1).min() * np.arange(1, EQUAL_RETENTION_LEVELS + 1) / EQUAL_RETENTION_LEVELS
+    )
     out = np.empty((len(distance), rates.shape[1], len(levels)))
     for m in range(len(distance)):
         order = np.argsort(mean_distance[m], kind="stable")
@@ -50,44 +55,76 @@ def report_tables(folder: Path) -> str:
     methods = list(data["methods"])
     styles = data["styles"]
     faces, questionnaires = data["per_face"], data["per_questionnaire"]
-    lines = [f"### `{data['command']}`", "",
-             f"{len(data['humans'])} humans × {len(styles)} styles ({', '.join(styles)}), "
-             f"{data['questionnaires']} questionnaires; measured in {data['seconds'] / 60:.1f} min.", ""]
+    lines = [
+        f"### `{data['command']}`",
+        "",
+        f"{len(data['humans'])} humans × {len(styles)} styles ({', '.join(styles)}), "
+        f"{data['questionnaires']} questionnaires; measured in {data['seconds'] / 60:.1f} min.",
+        "",
+    ]
     for rate_key, observer in OBSERVERS:
         rates = np.array(questionnaires[rate_key], dtype=float)
         for distance_key, measure, scale, unit in MEASURES:
             distance = np.array(faces[distance_key], dtype=float)
             levels, at = equal_levels(distance, rates, list(range(len(styles))))
-            lines += [f"**{observer}, at equal {measure}**", "",
-                      f"| {measure} | " + " | ".join(MODE_LABELS[m] for m in methods) + " |",
-                      "|---:|" + "---:|" * len(methods)]
+            lines += [
+                f"**{observer}, at equal {measure}**",
+                "",
+                f"| {measure} | " + " | ".join(MODE_LABELS[m] for m in methods) + " |",
+                "|---:|" + "---:|" * len(methods),
+            ]
             for i, level in enumerate(levels):
-                cells = [f"{100 * at[m, :, i].mean():.1f} ± {100 * at[m, :, i].std():.1f}" for m in range(len(methods))]
+                cells = [
+                    f"{100 * at[m, :, i].mean():.1f} ± {100 * at[m, :, i].std():.1f}"
+                    for m in range(len(methods))
+                ]
                 best = max(range(len(methods)), key=lambda m: at[m, :, i].mean())
                 cells[best] = f"**{cells[best]}**"
-                lines.append(f"| {scale * level:.3g}{' ' + unit if unit else ''} | " + " | ".join(cells) + " |")
+                lines.append(
+                    f"| {scale * level:.3g}{' ' + unit if unit else ''} | " + " | ".join(cells) + " |"
+                )
             lines.append("")
     distance = np.array(faces["geometry_distance"], dtype=float)
-    delta_e = np.array([[[[np.nan if v is None else v for v in row] for row in style] for style in method]
-                        for method in faces["texture_delta_e"]], dtype=float)
+    delta_e = np.array(
+        [
+            [[[np.nan if v is None else v for v in row] for row in style] for style in method]
+            for method in faces["texture_delta_e"]
+        ],
+        dtype=float,
+    )
     if np.isfinite(delta_e).any():
         mean_distance = distance.mean(axis=(1, 2))
-        levels = mean_distance.max(axis=1).min() * np.arange(1, EQUAL_RETENTION_LEVELS + 1) / EQUAL_RETENTION_LEVELS
-        lines += ["**texture ΔE from the artistic face, at equal geometric distance** "
-                  f"({data['humans_with_texture_measured']} textured humans)", "",
-                  "| geometric distance | " + " | ".join(MODE_LABELS[m] for m in methods) + " |",
-                  "|---:|" + "---:|" * len(methods)]
+        levels = (
+            mean_distance.max(axis=1).min()
+            * np.arange(1, EQUAL_RETENTION_LEVELS + 1)
+            / EQUAL_RETENTION_LEVELS
+        )
+        lines += [
+            "**texture ΔE from the artistic face, at equal geometric distance** "
+            f"({data['humans_with_texture_measured']} textured humans)",
+            "",
+            "| geometric distance | " + " | ".join(MODE_LABELS[m] for m in methods) + " |",
+            "|---:|" + "---:|" * len(methods),
+        ]
         curves = []
         for m in range(len(methods)):
             order = np.argsort(mean_distance[m], kind="stable")
             texture = np.nanmean(delta_e[m], axis=(0, 1))
             curves.append(np.interp(levels, mean_distance[m, order], texture[order]))
         for i, level in enumerate(levels):
-            lines.append(f"| {100 * level:.3g} % | " + " | ".join(f"{curves[m][i]:.2f}" for m in range(len(methods))) + " |")
+            lines.append(
+                f"| {100 * level:.3g} % | "
+                + " | ".join(f"{curves[m][i]:.2f}" for m in range(len(methods)))
+                + " |"
+            )
         lines.append("")
-    lines += [f"**Per style: {MODE_LABELS[DEFAULT_MODE]} minus the best baseline (and minus identity engineering), "
-              "points, at the five equal-geometric-distance levels of that style**", "",
-              "| style | proportion observer | network |", "|---|---|---|"]
+    lines += [
+        f"**Per style: {MODE_LABELS[DEFAULT_MODE]} minus the best baseline (and minus identity engineering), "
+        "points, at the five equal-geometric-distance levels of that style**",
+        "",
+        "| style | proportion observer | network |",
+        "|---|---|---|",
+    ]
     index = {m: i for i, m in enumerate(methods)}
     for s, style in enumerate(styles):
         cells = []
@@ -95,8 +132,12 @@ def report_tables(folder: Path) -> str:
             _, at = equal_levels(distance, np.array(questionnaires[rate_key], dtype=float), [s])
             mean = 100 * at.mean(axis=1)
             best = np.max([mean[index[b]] for b in BASELINES], axis=0)
-            cells.append(" / ".join(f"{d:+.1f}" for d in mean[index[DEFAULT_MODE]] - best)
-                         + " (IE: " + " / ".join(f"{d:+.0f}" for d in mean[index[DEFAULT_MODE]] - mean[index["ie"]]) + ")")
+            cells.append(
+                " / ".join(f"{d:+.1f}" for d in mean[index[DEFAULT_MODE]] - best)
+                + " (IE: "
+                + " / ".join(f"{d:+.0f}" for d in mean[index[DEFAULT_MODE]] - mean[index["ie"]])
+                + ")"
+            )
         lines.append(f"| {style} | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)

@@ -20,14 +20,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import facecore  # noqa: E402
-from facecore import blend as blending  # noqa: E402
-from facecore import evaluate  # noqa: E402
-from facecore.blend import IdentityBlend, imprint_gains  # noqa: E402
-from facecore.dataset import held_out_human  # noqa: E402
-from facecore.demo import demo_mesh_path  # noqa: E402
-from facecore.gradients import GeometryFeatures  # noqa: E402
-from facecore.registration import canonical_face  # noqa: E402
+import facecore
+from facecore import blend as blending
+from facecore import evaluate
+from facecore.blend import IdentityBlend, imprint_gains
+from facecore.dataset import held_out_human
+from facecore.demo import demo_mesh_path
+from facecore.gradients import GeometryFeatures
+from facecore.registration import canonical_face
 
 TUNING_HUMANS = range(30, 42)
 THRESHOLDS = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0])
@@ -41,8 +41,10 @@ HEADS = Path(__file__).resolve().parents[1] / "tests" / "heads"
 def styles(model) -> dict:
     cartoon = canonical_face(facecore.demo_faces()[1], model.reference)
     with importlib.resources.as_file(demo_mesh_path("goblin")) as path:
-        looks = {"demo cartoon": cartoon.vertices,
-                 "goblin mesh": facecore.register(facecore.load_face(path), model, path=path).face.vertices}
+        looks = {
+            "demo cartoon": cartoon.vertices,
+            "goblin mesh": facecore.register(facecore.load_face(path), model, path=path).face.vertices,
+        }
     for name in TUNING_HEADS:
         path = next(p for p in (HEADS / name).iterdir() if p.stem == name and p.suffix in (".obj", ".glb"))
         looks[name] = facecore.register(facecore.load_face(path), model, path=path).face.vertices
@@ -57,11 +59,15 @@ class Pair:
         self.features = model.features(artistic)
         self.gradients = self.features.gradients()
         self.human = model.identity_features(human)
-        self.coefficients = {name: space.project(self.human.space(name)) for name, space in model.spaces.items()}
+        self.coefficients = {
+            name: space.project(self.human.space(name)) for name, space in model.spaces.items()
+        }
         self.centroid = artistic.mean(axis=0)
 
     def deviation(self, name: str, amounts) -> np.ndarray:
-        return ((amounts * self.coefficients[name]).astype(np.float32) @ self.model.spaces[name].basis).astype(float)
+        return (
+            (amounts * self.coefficients[name]).astype(np.float32) @ self.model.spaces[name].basis
+        ).astype(float)
 
     def solve(self, gradients: np.ndarray) -> np.ndarray:
         return self.model.solver.solve(gradients, self.centroid)
@@ -107,8 +113,9 @@ def variants(model) -> dict:
     }
     for gain in (3.0,):
         g = gains(model, gain)
-        table[f"compose, inner face first (gain {gain:g}), no humanising"] = (
-            lambda pair, t, g=g: pair.composed(np.minimum(1.0, (1.0 - t) * g)))
+        table[f"compose, inner face first (gain {gain:g}), no humanising"] = lambda pair, t, g=g: (
+            pair.composed(np.minimum(1.0, (1.0 - t) * g))
+        )
     for share in (0.0, 1.0):
         table[f"imprint, humanising share {share:g}"] = with_humanise_share(share)
     return table
@@ -116,7 +123,7 @@ def variants(model) -> dict:
 
 def network_observer(reference):
     try:
-        from app.recognition import NetworkObserver
+        from embody.recognition import NetworkObserver
 
         return NetworkObserver(reference)
     except ImportError:
@@ -134,10 +141,12 @@ def main() -> None:
     human_features = evaluate.proportions(np.stack([h[reference.landmarks] for h in humans]))
     human_descriptors = network.descriptors(np.stack(humans)) if network else None
     looks = styles(model)
-    methods = {"linear interpolation": "linear", "deformation transfer": "transfer",
-               f"imprint as shipped (gain {blending.IMPRINT_GAIN:g}, humanising share {blending.HUMANISE_SHARE:g})":
-                   "imprint",
-               **variants(model)}
+    methods = {
+        "linear interpolation": "linear",
+        "deformation transfer": "transfer",
+        f"imprint as shipped (gain {blending.IMPRINT_GAIN:g}, humanising share {blending.HUMANISE_SHARE:g})": "imprint",
+        **variants(model),
+    }
     curves = {}
     for label, method in methods.items():
         shape = (len(looks), len(humans), len(THRESHOLDS))
@@ -147,8 +156,11 @@ def main() -> None:
             for h, human in enumerate(humans):
                 if isinstance(method, str) or method.__name__ == "blend":
                     faces = facecore.Face(human, reference.faces), facecore.Face(artistic, reference.faces)
-                    at = (IdentityBlend(model, *faces, mode=method).vertices_at if isinstance(method, str)
-                          else method(model, *faces))
+                    at = (
+                        IdentityBlend(model, *faces, mode=method).vertices_at
+                        if isinstance(method, str)
+                        else method(model, *faces)
+                    )
                 else:
                     pair = Pair(model, human, artistic)
                     at = lambda t, pair=pair, method=method: method(pair, t)  # noqa: E731
@@ -157,18 +169,39 @@ def main() -> None:
                     marks[s, h, k] = results[s, h, k][reference.landmarks]
                     distance[s, h, k] = evaluate.geometry_distance(results[s, h, k], artistic)
         features = evaluate.proportions(marks)
-        rates = [np.stack([evaluate.recognition_rates(observer, human_features, features[:, :, k]).mean(axis=0)
-                           for k in range(len(THRESHOLDS))], axis=-1)]
+        rates = [
+            np.stack(
+                [
+                    evaluate.recognition_rates(observer, human_features, features[:, :, k]).mean(axis=0)
+                    for k in range(len(THRESHOLDS))
+                ],
+                axis=-1,
+            )
+        ]
         if network:
-            descriptors = network.descriptors(results.reshape(-1, reference.n_vertices, 3)).reshape(shape + (-1,))
-            rates.append(np.stack([network_recognition_rates(human_descriptors, descriptors[:, :, k]).mean(axis=0)
-                                   for k in range(len(THRESHOLDS))], axis=-1))
+            descriptors = network.descriptors(results.reshape(-1, reference.n_vertices, 3)).reshape(
+                shape + (-1,)
+            )
+            rates.append(
+                np.stack(
+                    [
+                        network_recognition_rates(human_descriptors, descriptors[:, :, k]).mean(axis=0)
+                        for k in range(len(THRESHOLDS))
+                    ],
+                    axis=-1,
+                )
+            )
         curves[label] = distance, rates
         print(f"measured {label}", file=sys.stderr)
     observers = ["proportion observer"] + (["network"] if network else [])
-    for group, chosen in (("the demo cartoon and goblin", [0, 1]), ("the four tuning creatures", [2, 3, 4, 5])):
-        means = {label: (distance[chosen].mean(axis=(0, 1)), [r[chosen].mean(axis=0) for r in rates])
-                 for label, (distance, rates) in curves.items()}
+    for group, chosen in (
+        ("the demo cartoon and goblin", [0, 1]),
+        ("the four tuning creatures", [2, 3, 4, 5]),
+    ):
+        means = {
+            label: (distance[chosen].mean(axis=(0, 1)), [r[chosen].mean(axis=0) for r in rates])
+            for label, (distance, rates) in curves.items()
+        }
         top = min(d.max() for d, _ in means.values())
         levels = top * np.arange(1, 6) / 5
         for o, name in enumerate(observers):
