@@ -27,6 +27,7 @@ added to the artistic face's full-resolution S and V with the hue held fixed.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -34,25 +35,19 @@ import numpy as np
 
 from .errors import ParameterError
 from .gradients import GeometryFeatures
+from .imprint import Imprint, imprint_texture_change
 from .meshio import Face
 from .model import GEOMETRY_SPACES, FaceModel
-from .ownmesh import OwnMeshTransfer
+from .prepare import blend_input
 from .reference import require_reference_topology
 from .registration import Registration, canonical_face
-from .rotations import compose_gradients, imprint_gradients
+from .rotations import compose_gradients
 from .spaces import add_components
+from .style import as_style
 from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
 
 MODES = ("imprint", "ie", "linear", "transfer")
 DEFAULT_MODE = "imprint"
-IMPRINT_GAIN = 10.0
-"""How many times sooner than the head's outline the inner face takes the human's deformation."""
-HUMANISE_SHARE = 0.5
-"""How much of the artistic face's part in the human space a triangle gives up, at full amount."""
-IMPRINT_REACH = 0.2
-"""Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
-INNER_FACE_LANDMARKS = slice(17, 68)
-"""iBUG-68 brows, nose, eyes and mouth (the jaw line, 0–16, is the outline)."""
 MODE_LABELS = {
     "imprint": "imprint",
     "ie": "identity engineering",
@@ -83,118 +78,6 @@ def check_threshold(t) -> float:
 def check_amount(w) -> float:
     """Validate a human-hue amount in [0, 1]."""
     return check_unit(w, "human-hue amount")
-
-
-def imprint_gains(reference, average: np.ndarray, gain: float = IMPRINT_GAIN) -> np.ndarray:
-    """Each triangle's imprint gain g = 1 + gain · exp(−(d / IMPRINT_REACH)²).
-
-    Parameters
-    ----------
-    reference : Reference
-    average : (n, 3) float64
-        The model's average face.
-    gain : float
-
-    Returns
-    -------
-    gains : (T,) float64
-        d is the distance of the triangle's centre on the average face from the nearest
-        inner-face landmark, in inter-ocular distances.
-    """
-    marks = average[reference.landmarks]
-    eyes = [marks[36:42].mean(axis=0), marks[42:48].mean(axis=0)]
-    interocular = np.linalg.norm(eyes[0] - eyes[1])
-    centres = average[reference.faces].mean(axis=1)
-    inner = marks[INNER_FACE_LANDMARKS]
-    nearest = np.full(len(centres), np.inf)
-    for mark in inner:
-        np.minimum(nearest, np.linalg.norm(centres - mark, axis=1), out=nearest)
-    return 1.0 + gain * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
-
-
-class ImprintStyle:
-    """What the imprint needs of one artistic face, prepared once.
-
-    Parameters
-    ----------
-    model : FaceModel
-    features : GeometryFeatures
-        The artistic face's features.
-
-    Attributes
-    ----------
-    gains : (T,) float64
-        ``imprint_gains``.
-    gradients : (T, 3, 3) float64
-        The artistic face's gradients F_c.
-    span_rotation, span_stretch : (T, 3), (T, 6) float64
-        The artistic features' part in the human space, relative to its mean (the projection's
-        reconstruction).
-    base_change : (T, 3, 3) float64
-        ``HUMANISE_SHARE`` of the way from F_c to the humanised gradient F_c°, the artistic
-        features less their part in the human space.
-    """
-
-    def __init__(self, model: FaceModel, features: GeometryFeatures):
-        n = model.reference.n_faces
-        span = {}
-        for name, space in model.spaces.items():
-            coefficients = space.project(features.space(name))
-            span[name] = (coefficients.astype(np.float32) @ space.basis).astype(np.float64)
-        self.span_rotation = span["logR"].reshape(n, 3)
-        self.span_stretch = span["S"].reshape(n, 6)
-        self.gains = imprint_gains(model.reference, model.average)
-        self.gradients = features.gradients()
-        humanised = GeometryFeatures(
-            features.log_rotation - self.span_rotation, features.stretch - self.span_stretch
-        )
-        self.base_change = HUMANISE_SHARE * (humanised.gradients() - self.gradients)
-
-
-class Imprint:
-    """One human prepared for the imprint into one style: their deformation from the average face.
-
-    Parameters
-    ----------
-    model : FaceModel
-    vertices : (n, 3) float64
-        The human, in the reference topology.
-    style : ImprintStyle
-    """
-
-    def __init__(self, model: FaceModel, vertices: np.ndarray, style: ImprintStyle):
-        # The human's features repaired: a turned-over triangle's rotation near π, scaled by a,
-        # would spin it through every angle on the way.
-        human = model.identity_features(vertices)
-        self.style = style
-        self.rotation = np.ascontiguousarray(human.log_rotation)
-        self.stretch = np.ascontiguousarray(human.stretch)
-        self.full_both = human.gradients() @ (style.gradients + style.base_change)
-
-    def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
-        """The result's gradients (T, 3, 3) at t, written into ``out``."""
-        style = self.style
-        return imprint_gradients(
-            t,
-            self.rotation,
-            self.stretch,
-            style.gains,
-            style.gradients,
-            style.base_change,
-            self.full_both,
-            out,
-        )
-
-
-def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:
-    """The imprint's full texture change: the human's tone deviation from the average, within the
-    texture space (its components' precomputed Poisson solutions), (2, M) float64.
-
-    The deviation outside the space (the skin's fine detail) is left out: with it the change
-    reached ΔE 0.82 from the artistic face at t = 0, three times identity engineering's 0.23.
-    """
-    coefficients = space.project(tone)
-    return np.tensordot(coefficients, space.images, axes=1)
 
 
 def normalised_scores(coefficients: np.ndarray, eigenvalues: np.ndarray) -> np.ndarray:
@@ -240,28 +123,29 @@ class IdentityBlend:
     """
 
     def __init__(
-        self, model: FaceModel, human, artistic, *, mode: str = DEFAULT_MODE, human_hue: float = 0.0
+        self,
+        model: FaceModel,
+        human,
+        artistic,
+        *,
+        mode: str = DEFAULT_MODE,
+        human_hue: float = 0.0,
+        human_tone: np.ndarray | None = None,
     ):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-        self.own_mesh = None
-        if isinstance(artistic, Registration):
-            if artistic.source is not artistic.face:
-                work = model.texture.resolution if model.texture is not None else None
-                self.own_mesh = OwnMeshTransfer.prepare(artistic.source, artistic.face, work, artistic.frame)
-            artistic = artistic.face
+        style = as_style(model, artistic)
+        human = blend_input(human)
         if isinstance(human, Registration):
             human = human.face
         require_reference_topology(human)
-        require_reference_topology(artistic)
-        human, artistic = canonical_face(human, model.reference), canonical_face(artistic, model.reference)
-        self.model, self.human, self.artistic, self.mode = model, human, artistic, mode
-        self.centroid = artistic.vertices.mean(axis=0)
-        self.human_features = model.features(human.vertices)
-        self.artistic_features = model.features(artistic.vertices)
+        human = canonical_face(human, model.reference)
+        self.model, self.style, self.human, self.mode = model, style, human, mode
+        self.artistic, self.own_mesh, self.centroid = style.face, style.own_mesh, style.centroid
+        self.artistic_features = style.features
         self.timings = dict.fromkeys(STAGES, 0.0)
         self._gradients = np.empty((model.reference.n_faces, 3, 3))
-        self._prepare_texture(check_amount(human_hue))
+        self._prepare_texture(check_amount(human_hue), human_tone)
         self.spaces = GEOMETRY_SPACES + (
             (TEXTURE_SPACE,) if self.artistic_texture and self.human_texture else ()
         )
@@ -269,44 +153,57 @@ class IdentityBlend:
             self._prepare_identity_engineering()
         else:
             if mode == "imprint":
-                self._prepare_imprint()
+                self._imprint = Imprint(model, human.vertices, style.imprint)
             if TEXTURE_SPACE in self.spaces:
                 self._prepare_baseline_texture()
 
-    def _prepare_texture(self, human_hue: float) -> None:
+    @functools.cached_property
+    def human_features(self) -> GeometryFeatures:
+        """The human's geometry features (the baselines blend them)."""
+        return self.model.features(self.human.vertices)
+
+    def _prepare_texture(self, human_hue: float, human_tone: np.ndarray | None) -> None:
         space = self.model.texture
         self.artistic_texture = self.human_texture = None
         self.texture_image = None
-        if space is None:
+        if space is None or self.style.texture is None:
             return
-        artistic = reference_layout_texture(self.artistic, self.model.reference)
-        human = reference_layout_texture(self.human, self.model.reference)
-        if artistic is None or human is None:
-            return
-        self.artistic_texture: FaceTexture = space.split(artistic)
-        self.human_texture: FaceTexture = space.split(human)
+        if human_tone is not None:
+            human_texture = FaceTexture(None, None, None, np.asarray(human_tone, np.float64))
+        else:
+            human = reference_layout_texture(self.human, self.model.reference)
+            if human is None:
+                return
+            human_texture = space.split(human)
+        self.artistic_texture: FaceTexture = self.style.texture
+        self.human_texture: FaceTexture = human_texture
         self._delta = np.zeros((2, space.resolution, space.resolution), np.float32)
-        self.texture_image = np.empty(artistic.shape, np.uint8)
+        self.texture_image = np.empty(self.artistic_texture.saturation.shape + (3,), np.uint8)
         self.set_human_hue(human_hue)
 
     def set_human_hue(self, amount: float) -> None:
         """Set how far the hue moves toward the human's (0 keeps the artistic hue)."""
         amount = check_amount(amount)
-        self.human_hue = amount
         if self.artistic_texture is None:
+            self.human_hue = amount
             return
-        hue = self.artistic_texture.hue
+        if amount > 0 and self.human_texture.hue is None:
+            raise ParameterError("a human given by its tone alone has no hue to move toward")
+        self.human_hue = amount
+        style = self.style
+        self._hue_coefficients = style.hue_coefficients
         if amount > 0:
-            hue = blend_hue(hue, self.human_texture.hue, amount)
-        self._hue_coefficients = hue_coefficients(hue)
+            self._hue_coefficients = hue_coefficients(
+                blend_hue(self.artistic_texture.hue, self.human_texture.hue, amount)
+            )
         own = self.own_mesh.texture if self.own_mesh is not None else None
         if own is not None:
-            own_hue = own.hue
+            self._own_coefficients = style.own_hue_coefficients
             if amount > 0:
                 human_at_own = self.human_texture.hue.reshape(-1)[self._own_reference_texels()]
                 own_hue = own.hue.copy()
                 own_hue[own.texels] = blend_hue(own.hue[own.texels], human_at_own, amount)
-            self._own_coefficients = hue_coefficients(own_hue)
+                self._own_coefficients = hue_coefficients(own_hue)
 
     def _prepare_identity_engineering(self) -> None:
         repaired = self.model.identity_features(self.human.vertices)
@@ -317,13 +214,13 @@ class IdentityBlend:
             if name == TEXTURE_SPACE:
                 space = self.model.texture
                 human = space.project(self.human_texture.tone)
-                artistic = space.project(self.artistic_texture.tone)
+                artistic = self.style.coefficients[name]
                 self._bases[name] = space.images.reshape(space.n_components, -1)
                 base[name] = np.zeros(self._bases[name].shape[1])
             else:
                 space = self.model.spaces[name]
                 human = space.project(repaired.space(name))
-                artistic = space.project(self.artistic_features.space(name))
+                artistic = self.style.coefficients[name]
                 self._bases[name] = space.basis
                 base[name] = self.artistic_features.space(name).copy()
             self.coefficients[name] = (human, artistic)
@@ -345,10 +242,6 @@ class IdentityBlend:
             self._checkpoints[stop] = {name: v.copy() for name, v in base.items()}
         self._current = {name: v.copy() for name, v in self._checkpoints[0].items()}
         self._taken = 0
-
-    def _prepare_imprint(self) -> None:
-        self._imprint_style = ImprintStyle(self.model, self.artistic_features)
-        self._imprint = Imprint(self.model, self.human.vertices, self._imprint_style)
 
     def _prepare_baseline_texture(self) -> None:
         space = self.model.texture
@@ -397,7 +290,7 @@ class IdentityBlend:
                 f"{name} {count}/{selection.total[name]}" for name, count in selection.transferred.items()
             )
         if self.mode == "imprint":
-            gains = self._imprint_style.gains
+            gains = self.style.imprint.gains
             inner, outline = min(1.0, (1.0 - t) * gains.max()), (1.0 - t) * gains.min()
             return f"human's change taken: inner face {100 * inner:.0f} %, outline {100 * outline:.0f} %"
         return f"{MODE_LABELS[self.mode]}: {100 * (1.0 - t):.0f} % of the way to the human"

@@ -14,6 +14,7 @@ without the slider's incremental machinery, which a single t does not need.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import multiprocessing
@@ -28,32 +29,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .blend import (
-    DEFAULT_MODE,
-    Imprint,
-    ImprintStyle,
-    check_threshold,
-    imprint_texture_change,
-    normalised_scores,
-)
+from .blend import DEFAULT_MODE, IdentityBlend, check_threshold
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError
 from .frames import export_scale
 from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
-from .model import GEOMETRY_SPACES, FaceModel
-from .ownmesh import OwnMeshTransfer
-from .reference import is_reference_topology, require_reference_topology
-from .registration import Registration, canonical_face, register
-from .rotations import compose_gradients
+from .model import FaceModel
+from .reference import is_reference_topology
+from .registration import register
 from .skin import skin_colours, texture_seed
-from .spaces import add_components
+from .style import as_style
 from .texture import (
     TEXTURE_SIZE,
     downsample,
-    hue_coefficients,
     pad_outside,
-    reference_layout_texture,
-    synthesise_rgb,
 )
 
 CROWD_MODES = ("imprint", "ie")
@@ -127,12 +116,12 @@ def sampled_human(model: FaceModel, index: int) -> Face:
 
 
 class CrowdStyle:
-    """An artistic face prepared once for blending many humans into it.
+    """An artistic face prepared once (a :class:`style.Style`) for blending many humans into it.
 
     Parameters
     ----------
     model : FaceModel
-    artistic : Face or Registration
+    artistic : Style, PreparedFace, Face or Registration
         As for :class:`blend.IdentityBlend`: a registration of a mesh of its own gives the
         characters on the artist's own mesh.
     mode : {"imprint", "ie"}
@@ -143,142 +132,47 @@ class CrowdStyle:
         if mode not in CROWD_MODES:
             raise ParameterError(f"a crowd's mode must be one of {', '.join(CROWD_MODES)}, got {mode!r}")
         self.model, self.mode = model, mode
-        self.own_mesh = None
-        space = model.texture
-        if isinstance(artistic, Registration):
-            if artistic.source is not artistic.face:
-                self.own_mesh = OwnMeshTransfer.prepare(
-                    artistic.source,
-                    artistic.face,
-                    space.resolution if space is not None else None,
-                    artistic.frame,
-                )
-            artistic = artistic.face
-        require_reference_topology(artistic)
-        artistic = canonical_face(artistic, model.reference)
-        self.artistic = artistic
-        self.centroid = artistic.vertices.mean(axis=0)
-        features = model.features(artistic.vertices)
-        # Each mode prepares only what its characters read: the imprint projects the artistic
-        # features inside its style, identity engineering keeps them and their coefficients.
-        self._imprint_style = ImprintStyle(model, features) if mode == "imprint" else None
-        if mode == "ie":
-            self._artistic_features = {name: features.space(name) for name in GEOMETRY_SPACES}
-            self._artistic_coefficients = {
-                name: model.spaces[name].project(vector) for name, vector in self._artistic_features.items()
-            }
-        self.texture = None
-        layout = reference_layout_texture(artistic, model.reference) if space is not None else None
-        if layout is not None:
-            self.texture = space.split(layout)
-            if mode == "ie":
-                self._artistic_tone_coefficients = space.project(self.texture.tone)
-            self._hue_coefficients = hue_coefficients(self.texture.hue)
-            if self.own_mesh is not None and self.own_mesh.texture is not None:
-                self._own_coefficients = hue_coefficients(self.own_mesh.texture.hue)
-        self._gradients = np.empty((model.reference.n_faces, 3, 3))
+        self.style = as_style(model, artistic).prepare_for(mode)
 
-    @staticmethod
-    def _taken(t: float, human: np.ndarray, artistic: np.ndarray, eigenvalues: np.ndarray):
-        """Rows taken from the human at t (score > t, in descending score as the blend adds
-        them) and their coefficient changes."""
-        scores = normalised_scores(human, eigenvalues)
-        rows = np.argsort(-scores, kind="stable")[: int(np.count_nonzero(scores > t))]
-        return rows, (human - artistic)[rows]
+    @property
+    def own_mesh(self):
+        """The style's transfer onto the artist's own mesh (None in the reference topology)."""
+        return self.style.own_mesh
 
-    def _vertices(self, vertices: np.ndarray, t: float) -> np.ndarray:
-        model = self.model
-        if self.mode == "imprint":
-            gradients = Imprint(model, vertices, self._imprint_style).gradients(t, self._gradients)
-            return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
-        repaired = model.identity_features(vertices)
-        blended = {}
-        for name in GEOMETRY_SPACES:
-            space = model.spaces[name]
-            rows, amounts = self._taken(
-                t, space.project(repaired.space(name)), self._artistic_coefficients[name], space.eigenvalues
-            )
-            blended[name] = self._artistic_features[name].copy()
-            add_components(blended[name], space.basis, rows, amounts)
-        n = model.reference.n_faces
-        gradients = compose_gradients(
-            blended["logR"].reshape(n, 3), blended["S"].reshape(n, 6), self._gradients
-        )
-        return model.solver.back_substitute(model.solver.right_hand_side(gradients), self.centroid)
+    @property
+    def artistic(self) -> Face:
+        return self.style.face
 
-    def _texture_change(self, tone: np.ndarray, t: float) -> np.ndarray:
-        """The identity change of S and V at t as working-resolution images (2, R, R) float32."""
-        space = self.model.texture
-        if self.mode == "imprint":
-            change = (1.0 - t) * imprint_texture_change(space, tone).reshape(-1)
-        else:
-            rows, amounts = self._taken(
-                t, space.project(tone), self._artistic_tone_coefficients, space.eigenvalues
-            )
-            change = np.zeros(space.images.shape[1] * space.images.shape[2])
-            add_components(change, space.images.reshape(space.n_components, -1), rows, amounts)
-        images = np.zeros((2, space.resolution * space.resolution), np.float32)
-        images[:, space.work_map.texels] = change.reshape(2, -1)
-        return images.reshape(2, space.resolution, space.resolution)
+    @property
+    def texture(self):
+        return self.style.texture
 
-    def _character(self, vertices: np.ndarray, tone: np.ndarray | None, name: str, t: float) -> Face:
+    def _character(self, human, tone: np.ndarray | None, t: float) -> Face:
         t = check_threshold(t)
-        reference = self.model.reference
-        result = self._vertices(vertices, t)
-        change = self._texture_change(tone, t) if tone is not None and self.texture is not None else None
-        title = f"{name} into {(self.own_mesh.mesh if self.own_mesh else self.artistic).name} at t={t:g}"
-        if self.own_mesh is not None:
-            source = self.own_mesh.mesh
-            texture = source.texture
-            if change is not None and self.own_mesh.texture is not None:
-                texture = self.own_mesh.texture_image(change[0], change[1], self._own_coefficients)
-            moved = self.own_mesh.vertices(result - self.artistic.vertices)
-            return Face(
-                moved,
-                source.faces,
-                source.uv,
-                texture,
-                source.vertex_colors,
-                name=title,
-                normals=source.normals,
-            )
-        if change is not None:
-            texture = np.empty(self.texture.saturation.shape + (3,), np.uint8)
-            synthesise_rgb(
-                self.texture.saturation,
-                self.texture.value,
-                change[0],
-                change[1],
-                self._hue_coefficients,
-                texture,
-            )
-            return Face(result, reference.faces, reference.uv, texture, name=title)
-        uv = self.artistic.uv if self.artistic.uv is not None else reference.uv
-        return Face(
-            result, reference.faces, uv, self.artistic.texture, self.artistic.vertex_colors, name=title
+        blend = IdentityBlend(self.model, human, self.style, mode=self.mode, human_tone=tone)
+        result = blend.at(t)
+        texture = result.texture
+        if texture is not None and texture is blend.texture_image:
+            texture = texture.copy()  # the blend's buffer; the character keeps its own
+        return dataclasses.replace(
+            result, texture=texture, name=f"{blend.human.name} into {self.style.name} at t={t:g}"
         )
 
     def character(self, human, t: float) -> Face:
-        """The character of one human (a reference-topology Face or a Registration) at threshold t:
-        ``IdentityBlend(model, human, artistic).at(t)``."""
-        if isinstance(human, Registration):
-            human = human.face
-        require_reference_topology(human)
-        human = canonical_face(human, self.model.reference)
-        tone = None
-        if self.texture is not None:
-            layout = reference_layout_texture(human, self.model.reference)
-            tone = texture_tone(layout, self.model) if layout is not None else None
-        return self._character(human.vertices, tone, human.name, t)
+        """The character of one human (a reference-topology Face, Registration or PreparedFace)
+        at threshold t: ``IdentityBlend(model, human, style).at(t)``."""
+        return self._character(human, None, t)
 
     def sampled_character(self, index: int, t: float) -> Face:
         """``character(sampled_human(model, index), t)``, without making the human's 1024² texture."""
-        vertices = held_out_human(self.model.reference, index)
+        reference = self.model.reference
+        vertices = held_out_human(reference, index)
         tone = None
-        if self.texture is not None:
+        if self.style.texture is not None:
             saturation, value = _saturation_value(_skin_bytes(vertices, self.model, index))
             tone = np.stack([saturation, value])
-        return self._character(vertices, tone, f"held-out human {index}", t)
+        human = Face(vertices, reference.faces, reference.uv, name=f"held-out human {index}")
+        return self._character(human, tone, t)
 
 
 @dataclass(frozen=True)

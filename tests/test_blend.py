@@ -3,9 +3,10 @@ import pytest
 from conftest import diagonal
 
 import facecore
-from facecore.blend import DEFAULT_MODE, MODES, IdentityBlend, imprint_gains, normalised_scores
+from facecore.blend import DEFAULT_MODE, MODES, IdentityBlend, normalised_scores
 from facecore.errors import ParameterError, TopologyError
 from facecore.gradients import GeometryFeatures
+from facecore.imprint import imprint_gains
 
 
 @pytest.fixture(scope="module")
@@ -133,9 +134,9 @@ def test_imprint_gains_are_highest_on_the_inner_face(model, reference):
 
 
 def test_imprint_kernel_composes_the_scaled_human_change_onto_the_humanised_artistic_gradient(imprint, model):
-    from facecore.blend import HUMANISE_SHARE
+    from facecore.imprint import HUMANISE_SHARE
 
-    style, human = imprint._imprint_style, model.identity_features(imprint.human.vertices)
+    style, human = imprint.style.imprint, model.identity_features(imprint.human.vertices)
     identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
     artistic = imprint.artistic_features
     humanised = GeometryFeatures(
@@ -153,7 +154,7 @@ def test_imprint_kernel_composes_the_scaled_human_change_onto_the_humanised_arti
 
 def test_imprint_gives_up_only_the_artistic_part_in_the_human_space(imprint, model):
     """At b = 1 the artistic face keeps its residue and takes the human space's mean."""
-    style = imprint._imprint_style
+    style = imprint.style.imprint
     for name, span in (("logR", style.span_rotation), ("S", style.span_stretch)):
         space = model.spaces[name]
         artistic = imprint.artistic_features.space(name)
@@ -165,7 +166,7 @@ def test_imprint_gives_up_only_the_artistic_part_in_the_human_space(imprint, mod
 def test_imprint_moves_monotonically_toward_the_human_inner_face_first(imprint, model, reference, demo):
     _, artistic = demo
     full = imprint.vertices_at(0.0)
-    inner = np.unique(reference.faces[imprint._imprint_style.gains > 5.0])
+    inner = np.unique(reference.faces[imprint.style.imprint.gains > 5.0])
     towards, away, inner_share = [], [], []
     for t in np.linspace(1.0, 0.0, 21):
         vertices = imprint.vertices_at(t)

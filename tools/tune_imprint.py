@@ -21,12 +21,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import facecore
-from facecore import blend as blending
 from facecore import evaluate
-from facecore.blend import IdentityBlend, imprint_gains
+from facecore import imprint as imprinting
+from facecore.blend import IdentityBlend
 from facecore.dataset import held_out_human
 from facecore.demo import demo_mesh_path
 from facecore.gradients import GeometryFeatures
+from facecore.imprint import imprint_gains
 from facecore.registration import canonical_face
 
 TUNING_HUMANS = range(30, 42)
@@ -94,12 +95,12 @@ def with_humanise_share(share: float):
     """The imprint as shipped but giving up another share of the artistic face's in-span part."""
 
     def blend(model, human, artistic):
-        saved = blending.HUMANISE_SHARE
-        blending.HUMANISE_SHARE = share
+        saved = imprinting.HUMANISE_SHARE
+        imprinting.HUMANISE_SHARE = share
         try:
             return IdentityBlend(model, human, artistic).vertices_at
         finally:
-            blending.HUMANISE_SHARE = saved
+            imprinting.HUMANISE_SHARE = saved
 
     return blend
 
@@ -144,7 +145,7 @@ def main() -> None:
     methods = {
         "linear interpolation": "linear",
         "deformation transfer": "transfer",
-        f"imprint as shipped (gain {blending.IMPRINT_GAIN:g}, humanising share {blending.HUMANISE_SHARE:g})": "imprint",
+        f"imprint as shipped (gain {imprinting.IMPRINT_GAIN:g}, humanising share {imprinting.HUMANISE_SHARE:g})": "imprint",
         **variants(model),
     }
     curves = {}

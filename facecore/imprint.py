@@ -1,0 +1,136 @@
+"""The imprint, embody's default blend (docs/method.md): the human's deformation from the average
+face composed onto the artistic face's own gradients, F̃ = F_h^a · F_c, each triangle taking the
+amount a = min(1, (1 − t) · g) with a gain g highest around the eyes, brows, nose and mouth.
+
+``ImprintStyle`` is what it needs of one artistic face, ``Imprint`` of one human into it; the
+per-update work is one fused kernel (``rotations.imprint_gradients``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gradients import GeometryFeatures
+from .model import FaceModel
+from .rotations import imprint_gradients
+
+IMPRINT_GAIN = 10.0
+"""How many times sooner than the head's outline the inner face takes the human's deformation."""
+HUMANISE_SHARE = 0.5
+"""How much of the artistic face's part in the human space a triangle gives up, at full amount."""
+IMPRINT_REACH = 0.2
+"""Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
+INNER_FACE_LANDMARKS = slice(17, 68)
+"""iBUG-68 brows, nose, eyes and mouth (the jaw line, 0–16, is the outline)."""
+
+
+def imprint_gains(reference, average: np.ndarray, gain: float = IMPRINT_GAIN) -> np.ndarray:
+    """Each triangle's imprint gain g = 1 + gain · exp(−(d / IMPRINT_REACH)²).
+
+    Parameters
+    ----------
+    reference : Reference
+    average : (n, 3) float64
+        The model's average face.
+    gain : float
+
+    Returns
+    -------
+    gains : (T,) float64
+        d is the distance of the triangle's centre on the average face from the nearest
+        inner-face landmark, in inter-ocular distances.
+    """
+    marks = average[reference.landmarks]
+    eyes = [marks[36:42].mean(axis=0), marks[42:48].mean(axis=0)]
+    interocular = np.linalg.norm(eyes[0] - eyes[1])
+    centres = average[reference.faces].mean(axis=1)
+    inner = marks[INNER_FACE_LANDMARKS]
+    nearest = np.full(len(centres), np.inf)
+    for mark in inner:
+        np.minimum(nearest, np.linalg.norm(centres - mark, axis=1), out=nearest)
+    return 1.0 + gain * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
+
+
+class ImprintStyle:
+    """What the imprint needs of one artistic face, prepared once.
+
+    Parameters
+    ----------
+    model : FaceModel
+    features : GeometryFeatures
+        The artistic face's features.
+
+    Attributes
+    ----------
+    gains : (T,) float64
+        ``imprint_gains``.
+    gradients : (T, 3, 3) float64
+        The artistic face's gradients F_c.
+    span_rotation, span_stretch : (T, 3), (T, 6) float64
+        The artistic features' part in the human space, relative to its mean (the projection's
+        reconstruction).
+    base_change : (T, 3, 3) float64
+        ``HUMANISE_SHARE`` of the way from F_c to the humanised gradient F_c°, the artistic
+        features less their part in the human space.
+    """
+
+    def __init__(self, model: FaceModel, features: GeometryFeatures):
+        n = model.reference.n_faces
+        span = {}
+        for name, space in model.spaces.items():
+            coefficients = space.project(features.space(name))
+            span[name] = (coefficients.astype(np.float32) @ space.basis).astype(np.float64)
+        self.span_rotation = span["logR"].reshape(n, 3)
+        self.span_stretch = span["S"].reshape(n, 6)
+        self.gains = imprint_gains(model.reference, model.average)
+        self.gradients = features.gradients()
+        humanised = GeometryFeatures(
+            features.log_rotation - self.span_rotation, features.stretch - self.span_stretch
+        )
+        self.base_change = HUMANISE_SHARE * (humanised.gradients() - self.gradients)
+
+
+class Imprint:
+    """One human prepared for the imprint into one style: their deformation from the average face.
+
+    Parameters
+    ----------
+    model : FaceModel
+    vertices : (n, 3) float64
+        The human, in the reference topology.
+    style : ImprintStyle
+    """
+
+    def __init__(self, model: FaceModel, vertices: np.ndarray, style: ImprintStyle):
+        # The human's features repaired: a turned-over triangle's rotation near π, scaled by a,
+        # would spin it through every angle on the way.
+        human = model.identity_features(vertices)
+        self.style = style
+        self.rotation = np.ascontiguousarray(human.log_rotation)
+        self.stretch = np.ascontiguousarray(human.stretch)
+        self.full_both = human.gradients() @ (style.gradients + style.base_change)
+
+    def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
+        """The result's gradients (T, 3, 3) at t, written into ``out``."""
+        style = self.style
+        return imprint_gradients(
+            t,
+            self.rotation,
+            self.stretch,
+            style.gains,
+            style.gradients,
+            style.base_change,
+            self.full_both,
+            out,
+        )
+
+
+def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:
+    """The imprint's full texture change: the human's tone deviation from the average, within the
+    texture space (its components' precomputed Poisson solutions), (2, M) float64.
+
+    The deviation outside the space (the skin's fine detail) is left out: with it the change
+    reached ΔE 0.82 from the artistic face at t = 0, three times identity engineering's 0.23.
+    """
+    coefficients = space.project(tone)
+    return np.tensordot(coefficients, space.images, axes=1)
