@@ -141,14 +141,13 @@ def test_the_network_answers_the_proportion_observers_trials(reference, monkeypa
         draws.append(draw_trials(*args))
         return draws[-1]
 
-    draw_trials = evaluate.draw_trials
-    monkeypatch.setattr(evaluate, "draw_trials", recorded)
-    monkeypatch.setattr(observer, "draw_trials", recorded)
+    draw_trials = observer.draw_trials
+    monkeypatch.setattr(observer, "draw_trials", recorded)  # both observers' trials are drawn there
     rng = np.random.default_rng(3)
     features, descriptors = rng.random((6, 20)) + 1, rng.standard_normal((6, 16))
     results = descriptors + 0.3 * rng.standard_normal((2, 6, 16))
-    proportion = evaluate.ProportionObserver.of_population(reference)
-    evaluate.recognition_rates(proportion, features, np.stack([features, features]), 40, seed=7)
+    proportion = observer.ProportionObserver.of_population(reference)
+    observer.recognition_rates(proportion, features, np.stack([features, features]), 40, seed=7)
     rates = observer.network_recognition_rates(descriptors, results, 40, seed=7)
     assert len(draws) == 2 and np.array_equal(draws[0], draws[1])  # the same distractors
     shown = draws[1]
