@@ -230,7 +230,7 @@ def _command_dataset_sheet(args) -> int:
     import facecore
     from facecore.dataset import DATASET_SEED, sample_humans
     from facecore.skin import skin_texture, texture_seed
-    from facecore.texture import TexelMap
+    from facecore.uvlayout import TexelMap
 
     from .render import render_sheet, save_png
 

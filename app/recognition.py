@@ -29,7 +29,7 @@ import numpy as np
 import facecore
 from facecore.errors import DependencyError, NonFiniteError, ObserverError, ParameterError
 from facecore.gradients import VertexNormals
-from facecore.texture import TEXTURE_SIZE, resize_texture
+from facecore.uvlayout import TEXTURE_SIZE, resize_texture
 
 from . import render as _egl_first  # noqa: F401  (chooses VTK's EGL window before pyvista is imported)
 

@@ -44,7 +44,8 @@ from .registration import Registration, canonical_face
 from .rotations import compose_gradients
 from .spaces import add_components
 from .style import as_style
-from .texture import FaceTexture, blend_hue, hue_coefficients, reference_layout_texture, synthesise_rgb
+from .texture import FaceTexture, blend_hue, hue_coefficients, synthesise_rgb
+from .uvlayout import reference_layout_texture
 
 MODES = ("imprint", "ie", "linear", "transfer")
 DEFAULT_MODE = "imprint"
@@ -409,7 +410,7 @@ class IdentityBlend:
 
     def _own_reference_texels(self) -> np.ndarray:
         """For each reached own texel, the full-resolution reference texel it reads (for the hue)."""
-        from .texture import TEXTURE_SIZE
+        from .uvlayout import TEXTURE_SIZE
 
         own = self.own_mesh.texture
         work = self.model.texture.resolution

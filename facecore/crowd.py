@@ -39,11 +39,7 @@ from .reference import is_reference_topology
 from .registration import register
 from .skin import skin_colours, texture_seed
 from .style import as_style
-from .texture import (
-    TEXTURE_SIZE,
-    downsample,
-    pad_outside,
-)
+from .uvlayout import TEXTURE_SIZE, downsample, pad_outside
 
 CROWD_MODES = ("imprint", "ie")
 CHARACTER_PNG_LEVEL = 1

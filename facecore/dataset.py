@@ -9,7 +9,7 @@ import numpy as np
 from .errors import DatasetError, EmbodyError
 from .meshio import MESH_SUFFIXES, load_face
 from .reference import Reference, require_reference_topology
-from .texture import reference_layout_texture
+from .uvlayout import reference_layout_texture
 
 DATASET_SEED = 2014
 HELD_OUT_SEED_BASE = 1_000_000

@@ -112,7 +112,8 @@ def make_demo_textures(
     smooth pastel-green skin with rosy cheeks and lips and dark brows, in its own colours."""
     from .dataset import HELD_OUT_SEED_BASE
     from .skin import skin_texture, texture_seed
-    from .texture import full_map, pad_outside, to_hsv, to_rgb
+    from .texture import to_hsv, to_rgb
+    from .uvlayout import full_map, pad_outside
 
     layout = full_map()
     human_texture, _ = skin_texture(

@@ -30,7 +30,8 @@ from .reference import Reference, load_reference
 from .skin import SKIN_GENERATOR, dataset_tones, texture_seed
 from .solve import PoissonSolver
 from .spaces import PCASpace, fit_pca
-from .texture import TexelMap, TextureSpace, fit_texture_space, split_texture
+from .texture import TextureSpace, fit_texture_space, split_texture
+from .uvlayout import TexelMap
 
 MODEL_FORMAT = 2
 TEXTURE_RESOLUTION = 256

@@ -62,7 +62,8 @@ RIGID_PART_SHARE = 0.05
 
 
 def _own_texture(mesh: Face, reference_uv: np.ndarray, weights: np.ndarray, work_size: int) -> OwnTexture:
-    from .texture import TexelMap, bilinear_taps_at, to_hsv
+    from .texture import to_hsv
+    from .uvlayout import TexelMap, bilinear_taps_at
 
     image = np.asarray(mesh.texture)[..., :3]
     height, width = image.shape[:2]

@@ -949,7 +949,7 @@ def transfer_texture(
     UVs lie on different sides of a seam of the input's layout, where each texel takes the UV of
     its nearest corner instead of a point between the charts.
     """
-    from .texture import full_map, pad_outside
+    from .uvlayout import full_map, pad_outside
 
     layout = full_map()
     corners = mesh.faces[triangles]

@@ -17,7 +17,7 @@ import numba
 import numpy as np
 from skimage.color import lab2rgb, rgb2hsv
 
-from .texture import TexelMap, pad_outside
+from .uvlayout import TexelMap, pad_outside
 
 SKIN_GENERATOR = 3
 """Version of the generator: part of the model cache key, so a change rebuilds the model."""

@@ -21,7 +21,8 @@ from .ownmesh import OwnMeshTransfer
 from .prepare import PreparedFace, blend_input
 from .reference import require_reference_topology
 from .registration import Registration, canonical_face
-from .texture import FaceTexture, hue_coefficients, reference_layout_texture
+from .texture import FaceTexture, hue_coefficients
+from .uvlayout import reference_layout_texture
 
 
 class Style:

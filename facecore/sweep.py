@@ -111,7 +111,7 @@ def held_out_humans(model, count: int, textured: int = 0) -> list[Face]:
     with a model without a texture space none has one.
     """
     from .skin import skin_texture, texture_seed
-    from .texture import TEXTURE_SIZE, resize_texture
+    from .uvlayout import TEXTURE_SIZE, resize_texture
 
     check_counts(count, textured)
     reference = model.reference
@@ -412,7 +412,7 @@ def evaluate(
 
 
 def _reference_texture(face, model):
-    from .texture import reference_layout_texture
+    from .uvlayout import reference_layout_texture
 
     return reference_layout_texture(face, model.reference)
 
@@ -421,7 +421,7 @@ class _NetworkSweep:
     """The network observer's part of a sweep: the descriptors it collects, and its answers."""
 
     def __init__(self, network, reference, humans, styles, shape, textures: bool):
-        from .texture import reference_layout_texture
+        from .uvlayout import reference_layout_texture
 
         self.network = network
         # Textured results are made with a model that has a texture space, for a human and a style with a colour.

@@ -151,7 +151,7 @@ def test_model_memory_is_within_budget(model):
 
 def test_build_from_a_folder_of_textured_meshes(reference, tmp_path):
     from facecore.skin import skin_texture
-    from facecore.texture import TexelMap
+    from facecore.uvlayout import TexelMap
 
     layout = TexelMap.of(reference.uv, reference.faces, 256)
     weights = np.random.default_rng(78).standard_normal((6, 100))

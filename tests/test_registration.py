@@ -19,7 +19,7 @@ from facecore.registration import (
     write_landmarks,
 )
 from facecore.skin import skin_texture
-from facecore.texture import full_map
+from facecore.uvlayout import full_map
 
 
 @pytest.fixture(scope="module")

@@ -11,16 +11,13 @@ from facecore.errors import ParameterError
 from facecore.skin import skin_colours, skin_texture, texture_seed
 from facecore.texture import (
     GradientDomain,
-    TexelMap,
     blend_hue,
-    downsample,
     fit_texture_space,
-    full_map,
     hue_coefficients,
     synthesise_rgb,
     to_hsv,
-    upsample,
 )
+from facecore.uvlayout import TexelMap, downsample, full_map, upsample
 
 
 @pytest.fixture(scope="module")

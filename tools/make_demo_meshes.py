@@ -16,7 +16,8 @@ from facecore.demo import EYE_LANDMARKS, sculpt_alien, sculpt_cartoon, sculpt_go
 from facecore.reference import load_reference
 from facecore.registration import write_landmarks
 from facecore.skin import skin_texture, texture_seed
-from facecore.texture import TexelMap, to_hsv, to_rgb
+from facecore.texture import to_hsv, to_rgb
+from facecore.uvlayout import TexelMap
 
 FOLDER = Path(__file__).resolve().parents[1] / "assets" / "demo_meshes"
 STYLES = {

@@ -39,7 +39,8 @@ from facecore import crowd, meshio
 from facecore.dataset import HELD_OUT_SEED_BASE, held_out_human
 from facecore.model import cache_path, read_model
 from facecore.skin import skin_colours, skin_texture, texture_seed
-from facecore.texture import full_map, synthesise_rgb
+from facecore.texture import synthesise_rgb
+from facecore.uvlayout import full_map
 
 
 def timed(function, repeats):

@@ -17,7 +17,8 @@ import numpy as np
 from facecore.dataset import DATASET_SEED, HELD_OUT_SEED_BASE, held_out_human, sample_humans
 from facecore.reference import load_reference
 from facecore.skin import dataset_tones, skin_texture, texture_seed
-from facecore.texture import TexelMap, fit_texture_space, full_map, upsample
+from facecore.texture import fit_texture_space
+from facecore.uvlayout import TexelMap, full_map, upsample
 
 HELD_OUT = 10
 
