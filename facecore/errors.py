@@ -26,8 +26,16 @@ class MeshFileError(InputError):
     """A mesh file is missing, empty, unreadable or not a triangle mesh."""
 
 
+class MeshTooLargeError(MeshFileError):
+    """A mesh has more vertices or triangles than embody handles (it needs decimating first)."""
+
+
 class NonFiniteError(InputError):
     """Coordinates or colours contain NaN or infinity."""
+
+
+class GeometryError(InputError):
+    """A face's geometry is unusable: collapsed to a point, a line or a plane, or of a size no unit explains."""
 
 
 class TopologyError(InputError):
@@ -50,6 +58,10 @@ class ModelError(EmbodyError):
     """A face model (or its cache file) is invalid or does not match this version."""
 
 
+class WorkerError(EmbodyError):
+    """A worker process died before it finished its work (killed, for example for lack of memory)."""
+
+
 class CancelledError(EmbodyError):
     """The user stopped a long operation (a registration, a model build) before it finished."""
 
@@ -64,3 +76,8 @@ class DependencyError(EmbodyError):
 
 class ObserverError(InputError):
     """The network observer cannot see a face: its landmarks, or the points it finds, lie outside the render."""
+
+
+class CacheWarning(UserWarning):
+    """The model cache cannot serve as it should: a cache file was unusable (it is rebuilt), or the
+    cache folder cannot be written (so every start builds the model again)."""

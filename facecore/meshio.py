@@ -25,12 +25,17 @@ in it costs 0.6 s, and the window's default start reads no mesh file.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import io
 import os
 import re
+import secrets
+import shutil
+import stat
 import struct
 import tempfile
+import time
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -39,8 +44,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import MeshFileError, NonFiniteError, OutputError, ParameterError
+from .errors import MeshFileError, MeshTooLargeError, NonFiniteError, OutputError, ParameterError
 from .gradients import VertexNormals
+from .reference import check_reference_geometry, is_reference_topology
 
 if TYPE_CHECKING:
     import trimesh
@@ -52,6 +58,12 @@ except ImportError:  # optional: zlib's own deflate does the same, only slower
 FAST_ZLIB_LEVELS = range(4)
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+MAX_VERTICES = 500_000
+"""Most vertices a mesh may have. A 2-million-vertex head took 142 s to register and then ran out
+of memory at 6 GB; a face needs far fewer (the reference has 9,409), so bigger meshes are refused
+on reading with the advice to decimate them."""
+MAX_TRIANGLES = 2 * MAX_VERTICES
+"""Most triangles a mesh may have (a closed triangle mesh has about twice as many as vertices)."""
 BAKED_MATERIAL = "baked_vertex_colors"
 """The material of an export whose texture is baked from its vertex colours (the reader knows it by name)."""
 
@@ -401,6 +413,76 @@ def _without_bake(data: bytes) -> bytes | None:
     return _CORNER_UV.sub(rb"\1//\2", re.sub(rb"^(mtllib|usemtl)[ \t].*$", b"", data, flags=re.MULTILINE))
 
 
+def check_mesh_size(vertices: int, triangles: int, path=None) -> None:
+    """Refuse a mesh bigger than ``MAX_VERTICES`` or ``MAX_TRIANGLES``, before any work on it.
+
+    Raises
+    ------
+    MeshTooLargeError
+    """
+    for count, limit, kind in ((vertices, MAX_VERTICES, "vertices"), (triangles, MAX_TRIANGLES, "triangles")):
+        if count > limit:
+            raise MeshTooLargeError(
+                f"has {count:,} {kind}, more than the {limit:,} embody handles; decimate it first "
+                "(a face needs far fewer: the reference face has 9,409 vertices)",
+                path,
+            )
+
+
+_PLY_ELEMENT = re.compile(rb"^element[ \t]+(vertex|face)[ \t]+(\d+)", re.MULTILINE)
+
+
+def _obj_lines(data: bytes, kind: bytes) -> int:
+    """How many lines of an OBJ start with ``kind`` and a space or a tab."""
+    return sum(data.count(b"\n" + kind + gap) + data.startswith(kind + gap) for gap in (b" ", b"\t"))
+
+
+def _check_declared_size(path: Path, data: bytes | None) -> None:
+    """The size guard from what a file says before it is parsed: an OBJ's ``v`` and ``f`` lines
+    (each ``f`` line at least one triangle), a PLY's element counts, a binary STL's triangle count.
+    The parsed mesh is checked again; this only spares the parse of a huge file."""
+    suffix = path.suffix.lower()
+    if suffix == ".obj" and data is not None:
+        check_mesh_size(_obj_lines(data, b"v"), _obj_lines(data, b"f"), path)
+    elif suffix in (".ply", ".stl"):
+        with path.open("rb") as stream:
+            head = stream.read(65536)
+        if suffix == ".ply":
+            counts = {kind: int(count) for kind, count in _PLY_ELEMENT.findall(head.split(b"end_header")[0])}
+            check_mesh_size(counts.get(b"vertex", 0), counts.get(b"face", 0), path)
+        elif len(head) >= 84:
+            triangles = struct.unpack("<I", head[80:84])[0]
+            if path.stat().st_size == 84 + 50 * triangles:  # binary: 50 bytes a triangle after the header
+                check_mesh_size(0, triangles, path)
+
+
+_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t](?:[^\n]*?[ \t/])?-?0+(?=[ \t/\r]|$)", re.MULTILINE)
+
+
+def _check_obj_indices(data: bytes, path: Path) -> None:
+    """Refuse an OBJ face that names index 0: OBJ counts from 1 (negative indices count back from
+    the last), and trimesh would read 0 as -1, the last vertex."""
+    zero = _ZERO_INDEX.search(data)
+    if zero is not None:
+        line = data.count(b"\n", 0, zero.start()) + 1
+        raise MeshFileError(f"line {line}: face index 0 (OBJ indices start at 1)", path)
+
+
+def _check_readable(path: Path) -> os.stat_result:
+    """The file's status, or an error saying why there is no file to read."""
+    try:
+        return path.stat()
+    except FileNotFoundError:
+        problem = (
+            "file not found (a symbolic link to a missing file)" if path.is_symlink() else "file not found"
+        )
+        raise MeshFileError(problem, path) from None
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            raise MeshFileError("is a symlink loop (too many levels of symbolic links)", path) from None
+        raise MeshFileError(f"cannot be read ({error.strerror or error})", path) from None
+
+
 def load_face(path: str | os.PathLike) -> Face:
     """Read and validate a face mesh.
 
@@ -419,28 +501,38 @@ def load_face(path: str | os.PathLike) -> Face:
     Raises
     ------
     MeshFileError
-        Missing, empty, unreadable, of an unknown format, or not a triangle mesh.
+        Missing (or a symlink loop), empty, unreadable, of an unknown format, not a triangle mesh,
+        or an OBJ with a face index 0.
+    MeshTooLargeError
+        More than ``MAX_VERTICES`` vertices or ``MAX_TRIANGLES`` triangles (decimate it).
     NonFiniteError
         Coordinates or UVs with NaN or infinity.
+    GeometryError
+        In the reference topology, but collapsed or of no plausible size
+        (:func:`reference.check_reference_geometry`).
     """
     import trimesh
 
     path = Path(path)
-    if not path.exists():
-        raise MeshFileError("file not found", path)
-    if path.is_dir():
+    info = _check_readable(path)
+    if stat.S_ISDIR(info.st_mode):
         raise MeshFileError("is a folder, not a mesh file", path)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshFileError(f"unsupported file type {path.suffix!r} (use {', '.join(MESH_SUFFIXES)})", path)
-    if path.stat().st_size == 0:
+    if info.st_size == 0:
         raise MeshFileError("file is empty", path)
     finder = _AssetFinder(path)
+    data = None
     try:
         if path.suffix.lower() == ".obj":
             data = path.read_bytes()
-            source = io.BytesIO(_without_bake(data) or data)
-        else:
-            source = str(path)
+        _check_declared_size(path, data)
+    except OSError as error:
+        raise MeshFileError(f"cannot be read ({error.strerror or error})", path) from None
+    if data is not None:
+        _check_obj_indices(data, path)
+    try:
+        source = io.BytesIO(_without_bake(data) or data) if data is not None else str(path)
         # Not maintain_order: for an OBJ whose v and vt indices differ (any seam) it keeps the v
         # order by giving each vertex the median of its UVs, and for a material after the first it
         # keeps every vertex of the file; without it a vertex is split where its UVs differ.
@@ -448,6 +540,7 @@ def load_face(path: str | os.PathLike) -> Face:
     except Exception as error:  # trimesh raises many unrelated types for a bad file
         raise MeshFileError(f"cannot be read as a mesh ({type(error).__name__}: {error})", path) from None
     parts = _parts(loaded, path)
+    check_mesh_size(sum(len(p.vertices) for p in parts), sum(len(p.faces) for p in parts), path)
     for part in parts:
         triangles = part.faces
         if triangles.size and (
@@ -478,6 +571,8 @@ def load_face(path: str | os.PathLike) -> Face:
         texture = None
         uv = np.vstack([part.uv for part in parts]) if all(part.uv is not None for part in parts) else None
         colours = _vertex_colours(parts)
+    if is_reference_topology(vertices, faces):
+        check_reference_geometry(vertices, path)
     return Face(vertices, faces, uv, texture, colours, name=path.name, normals=normals)
 
 
@@ -485,6 +580,77 @@ def _umask() -> int:
     current = os.umask(0)
     os.umask(current)
     return current
+
+
+TEMPORARY_PREFIX = ".embody-"
+TEMPORARY_SUFFIX = ".part"
+_TEMPORARY_NAME = re.compile(
+    rf"^{re.escape(TEMPORARY_PREFIX)}(\d+)-.*{re.escape(TEMPORARY_SUFFIX)}$", re.DOTALL
+)
+STALE_SECONDS = 600
+"""Age (since its last change) after which a temporary file or folder whose process is gone is
+swept away by the next write into its folder."""
+_SWEPT: set[Path] = set()
+
+
+def _temporary_prefix() -> str:
+    """How every temporary name of this process starts: short, so that a target name of any legal
+    length (up to NAME_MAX) still has a temporary beside it, and with the pid, so that a later
+    process can tell the parts a killed one left (``sweep_stale_parts``)."""
+    return f"{TEMPORARY_PREFIX}{os.getpid()}-"
+
+
+def temporary_file(folder: Path) -> tuple[int, Path]:
+    """A new temporary file in ``folder``: its descriptor (open for writing) and its path."""
+    handle, name = tempfile.mkstemp(prefix=_temporary_prefix(), suffix=TEMPORARY_SUFFIX, dir=folder)
+    return handle, Path(name)
+
+
+def temporary_folder(folder: Path) -> Path:
+    """A new temporary folder in ``folder`` (a crowd stages its files in one)."""
+    return Path(tempfile.mkdtemp(prefix=_temporary_prefix(), suffix=TEMPORARY_SUFFIX, dir=folder))
+
+
+def _process_gone(pid: int) -> bool:
+    if os.name != "posix" or pid <= 0 or pid == os.getpid():
+        return False  # on Windows os.kill would end the process it asks about
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # it exists but is another user's
+        return False
+    return False
+
+
+def sweep_stale_parts(folder: str | os.PathLike) -> None:
+    """Remove the temporary files and folders a killed process of ours left in ``folder``.
+
+    A part is stale when its name is ours (``temporary_file``, ``temporary_folder``), its process
+    is gone and it has not changed for ``STALE_SECONDS``: the age spares a part of a live process
+    that this one cannot see (another pid namespace sharing the folder). Each folder is swept once
+    a process; a part that cannot be removed is left.
+    """
+    folder = Path(folder)
+    if folder in _SWEPT:
+        return
+    _SWEPT.add(folder)
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return
+    now = time.time()
+    for entry in entries:
+        match = _TEMPORARY_NAME.match(entry.name)
+        if match is None or not _process_gone(int(match.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            if now - entry.stat(follow_symlinks=False).st_mtime < STALE_SECONDS:
+                continue
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
 
 
 @contextlib.contextmanager
@@ -495,15 +661,77 @@ def atomic_file(path: str | os.PathLike):
     so the target is either the old file or the complete new one, never half of one.
     """
     path = Path(path)
-    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    sweep_stale_parts(path.parent)
+    handle, temp = temporary_file(path.parent)
     try:
         with os.fdopen(handle, "wb") as stream:
             yield stream
         os.chmod(temp, 0o666 & ~_umask())
         os.replace(temp, path)
     except BaseException:
-        Path(temp).unlink(missing_ok=True)
+        temp.unlink(missing_ok=True)
         raise
+
+
+def _backup(target: Path) -> Path | None:
+    """Keep the file at ``target`` under a temporary name beside it (a hard link, or a copy where
+    the file system has none); None when there is no file there."""
+    if not os.path.lexists(target):
+        return None
+    backup = target.parent / f"{_temporary_prefix()}{secrets.token_hex(4)}{TEMPORARY_SUFFIX}"
+    try:
+        os.link(target, backup, follow_symlinks=False)
+    except OSError:
+        shutil.copy2(target, backup, follow_symlinks=False)
+    return backup
+
+
+def write_files(files: dict[Path, bytes], last: Path) -> None:
+    """Write several files of one folder as one: all of them or, on any error, none.
+
+    Each file is written under a temporary name, then all are renamed into place, ``last`` last.
+    Until every rename is done the previous version of each target is kept under a temporary
+    name; if a rename fails (or the process is interrupted), the targets already renamed get
+    their previous versions back, or are removed when they had none. The folder then holds the
+    whole previous export, never a mix of two nor neither.
+
+    Raises
+    ------
+    OSError
+        Whatever stopped the writing, after the folder was put back.
+    """
+    folder = last.parent
+    sweep_stale_parts(folder)
+    mode = 0o666 & ~_umask()
+    temporaries: dict[Path, Path] = {}
+    backups: dict[Path, Path | None] = {}
+    placed: list[Path] = []
+    try:
+        for target, data in files.items():
+            handle, temp = temporary_file(folder)
+            temporaries[target] = temp
+            with os.fdopen(handle, "wb") as stream:
+                stream.write(data)
+            os.chmod(temp, mode)
+        for target in files:
+            backups[target] = _backup(target)
+        for target in sorted(files, key=lambda target: target == last):
+            os.replace(temporaries[target], target)
+            placed.append(target)
+    except BaseException:
+        for target in reversed(placed):
+            with contextlib.suppress(OSError):  # the new version then stays: never neither
+                if backups[target] is None:
+                    target.unlink()
+                else:
+                    os.replace(backups.pop(target), target)
+        for temp in [*temporaries.values(), *backups.values()]:
+            if temp is not None:
+                temp.unlink(missing_ok=True)
+        raise
+    for backup in backups.values():
+        if backup is not None:
+            backup.unlink(missing_ok=True)
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -780,8 +1008,8 @@ def save_obj(
     ``v`` line (a UV seam does not split the mesh), with area-weighted ``vn`` normals and ``s 1``;
     the hard edges ``face.normals`` had stay hard. A face with no two vertices at one position (the
     reference topology) is written vertex by vertex, and reads back in its own order. The files
-    are written under temporary names in the target folder and renamed into place, the OBJ last,
-    so a failed export leaves no partial file behind.
+    are written as one (:func:`write_files`, the OBJ renamed into place last): a failed export
+    leaves the previous export's files as they were and no partial file behind.
 
     Parameters
     ----------
@@ -811,25 +1039,9 @@ def save_obj(
     path = check_output_path(path)
     if not (np.isfinite(scale) and scale > 0):
         raise ParameterError(f"scale must be a positive finite number, not {scale!r}")
-    folder = path.parent
     files = _obj_files(face, path, png_level, float(scale))
-    mode = 0o666 & ~_umask()
-    temporaries: list[tuple[Path, Path]] = []
-    placed: list[Path] = []
     try:
-        for target, data in files.items():
-            handle, temp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=folder)
-            temporaries.append((Path(temp), target))
-            with os.fdopen(handle, "wb") as stream:
-                stream.write(data)
-            os.chmod(temp, mode)
-        for temp, target in sorted(temporaries, key=lambda pair: pair[1] == path):
-            os.replace(temp, target)
-            placed.append(target)
+        write_files(files, last=path)
     except OSError as error:
-        for temp, _ in temporaries:
-            temp.unlink(missing_ok=True)
-        for target in placed:
-            target.unlink(missing_ok=True)
         raise OutputError(f"cannot write ({error.strerror or error})", path) from None
     return list(files)

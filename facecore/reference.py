@@ -16,10 +16,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TopologyError
+from .errors import GeometryError, NonFiniteError, TopologyError
+from .frames import UNITS
 
 FACE_VERTEX_COUNT = 9409
 FACE_TRIANGLE_COUNT = 18460
+SIZE_RANGE = (min(UNITS.values()) / 10, max(UNITS.values()) * 10)
+"""Sizes a face in the reference topology may have, as multiples of the reference face's (which is
+in centimetres): ten times beyond the smallest and the largest unit a face is read in (m, mm). A
+face outside it is in no unit anyone models in (coordinates of 1e30, a face micrometres across)."""
+MIN_THICKNESS = 0.05
+"""Least extent of a face across its second and third principal axes, as a fraction of its extent
+along the first: the shipped, demo and sampled faces have 0.75–0.94; below it the face is collapsed
+onto a line or a plane."""
+MAX_COLLAPSED_SHARE = 0.1
+"""Largest share of triangles without area a face may have (the shipped and sampled faces have none)."""
 ASSET_PACKAGE = "facecore.assets"
 ICT_ASSET = "ict_face.npz"
 
@@ -173,12 +184,84 @@ def is_reference_topology(vertices: np.ndarray, faces: np.ndarray) -> bool:
     return bool(np.array_equal(_canonical_triangles(faces), _canonical_reference_triangles()))
 
 
+@functools.lru_cache(maxsize=1)
+def _reference_size() -> float:
+    vertices = load_reference().vertices
+    return float(np.sqrt(((vertices - vertices.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+def check_reference_geometry(vertices: np.ndarray, path=None) -> None:
+    """Refuse a face in the reference topology whose geometry no blend can use.
+
+    Every reference-topology face goes through here: :func:`meshio.load_face` checks each file
+    in the topology, :func:`require_reference_topology` each face given to a blend or a crowd.
+
+    Parameters
+    ----------
+    vertices : (9409, 3) float64
+    path : path or str, optional
+        What the face is (a file), for the message.
+
+    Raises
+    ------
+    NonFiniteError
+        A coordinate is NaN or infinite.
+    GeometryError
+        The vertices are all at one point, on a line or in a plane, a tenth or more of the
+        triangles have no area, or the face's size is outside ``SIZE_RANGE``.
+    """
+    vertices = np.asarray(vertices, np.float64)
+    if not np.isfinite(vertices).all():
+        raise NonFiniteError("vertices have NaN or infinite coordinates", path)
+    # Scaled to at most 1 first: the squares of coordinates near 1e308 would overflow.
+    peak = float(np.abs(vertices).max())
+    unit = vertices / peak if peak > 0 else vertices
+    centred = unit - unit.mean(axis=0)
+    spread = float(np.sqrt((centred**2).sum(axis=1).mean()))
+    if spread <= 1e-13:  # identical vertices leave rounding noise of about 1e-16 after the mean
+        raise GeometryError(f"all {len(vertices)} vertices are at one point; the face is degenerate", path)
+    axes = np.linalg.svd(centred / spread, compute_uv=False)
+    if axes[1] < MIN_THICKNESS * axes[0]:
+        raise GeometryError("its vertices lie on a line; the face is degenerate", path)
+    if axes[2] < MIN_THICKNESS * axes[0]:
+        raise GeometryError(
+            f"it is flat: its vertices lie in a plane (depth {100 * axes[2] / axes[0]:.1f} % of its width); "
+            "the face is degenerate",
+            path,
+        )
+    size = spread * peak / _reference_size()
+    if not SIZE_RANGE[0] <= size <= SIZE_RANGE[1]:
+        raise GeometryError(
+            f"its size fits no unit: {size:.3g} times the reference face's, which is in centimetres "
+            f"(a face in metres is about 0.01 times, in millimetres 10 times; {SIZE_RANGE[0]:g}–{SIZE_RANGE[1]:g} "
+            "is accepted)",
+            path,
+        )
+    corners = (centred / spread)[load_reference().faces]
+    areas = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    collapsed = int((areas <= 1e-12).sum())
+    if collapsed > MAX_COLLAPSED_SHARE * len(areas):
+        raise GeometryError(
+            f"{collapsed} of its {len(areas)} triangles have no area; the face is degenerate", path
+        )
+
+
 def require_reference_topology(face, path=None) -> None:
-    """Raise :class:`TopologyError` unless ``face`` is in the reference topology."""
+    """Raise unless ``face`` is in the reference topology with a usable geometry.
+
+    Raises
+    ------
+    TopologyError
+        Not the reference's vertices and triangles.
+    NonFiniteError, GeometryError
+        See :func:`check_reference_geometry`.
+    """
+    label = path if path is not None else (face.name or None)
     if not is_reference_topology(face.vertices, face.faces):
         raise TopologyError(
             f"mesh has {len(face.vertices)} vertices and {len(face.faces)} triangles, not the reference "
             f"topology ({FACE_VERTEX_COUNT} vertices, {FACE_TRIANGLE_COUNT} triangles); "
             "it needs registration to the reference face first",
-            path if path is not None else (face.name or None),
+            label,
         )
+    check_reference_geometry(face.vertices, label)

@@ -6,7 +6,8 @@ import pytest
 import trimesh
 
 import facecore
-from facecore.errors import MeshFileError, NonFiniteError, OutputError, TopologyError
+from facecore import meshio
+from facecore.errors import MeshFileError, MeshTooLargeError, NonFiniteError, OutputError, TopologyError
 from facecore.meshio import load_face, save_obj
 from facecore.reference import require_reference_topology
 
@@ -634,3 +635,118 @@ def test_artist_heads_load_in_their_own_frame_with_their_texture(path, tmp_path)
         assert np.array_equal(again.texture, face.texture)
         # the same UV at every corner of every triangle, before and after
         assert np.abs(again.uv[again.faces] - face.uv[face.faces]).max() < 1e-9
+
+
+# --- Hostile files and interrupted exports ------------------------------------------------------------
+
+
+def test_a_symlink_loop_is_named_as_one(tmp_path):
+    (tmp_path / "a.obj").symlink_to(tmp_path / "b.obj")
+    (tmp_path / "b.obj").symlink_to(tmp_path / "a.obj")
+    with pytest.raises(MeshFileError, match="a.obj: is a symlink loop"):
+        load_face(tmp_path / "a.obj")
+    (tmp_path / "dangling.obj").symlink_to(tmp_path / "gone.obj")
+    with pytest.raises(MeshFileError, match="dangling.obj: file not found"):
+        load_face(tmp_path / "dangling.obj")
+
+
+@pytest.mark.parametrize("corner", ["0", "0/1", "1/0", "1//0", "-0"])
+def test_an_obj_face_index_0_is_refused_with_its_line(tmp_path, corner):
+    """OBJ counts from 1; trimesh would take 0 for -1, the last vertex, and read a wrong face."""
+    (tmp_path / "zero.obj").write_text(f"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1 2 3\nf 2 3 {corner}\n")
+    with pytest.raises(MeshFileError, match="zero.obj: line 6: face index 0"):
+        load_face(tmp_path / "zero.obj")
+    vertices = "".join(f"v {k} {k * k} {k % 3}\n" for k in range(10))
+    (tmp_path / "fine.obj").write_text(vertices + "f 1 2 3\nf -1 -2 -3\nf 10 1 2\n")
+    assert load_face(tmp_path / "fine.obj").faces.shape == (3, 3)
+
+
+def test_a_mesh_over_the_size_limit_is_refused_before_it_is_parsed(tmp_path, monkeypatch):
+    """With the real limit, from what an OBJ and a PLY say of themselves, without parsing them."""
+    (tmp_path / "huge.obj").write_bytes(b"v 0 0 0\n" * (meshio.MAX_VERTICES + 1) + b"f 1 2 3\n")
+    with pytest.raises(
+        MeshTooLargeError, match=f"huge.obj: has {meshio.MAX_VERTICES + 1:,} vertices.*decimate"
+    ):
+        load_face(tmp_path / "huge.obj")
+    header = f"ply\nformat ascii 1.0\nelement vertex 100\nelement face {meshio.MAX_TRIANGLES + 1}\n"
+    (tmp_path / "huge.ply").write_text(header + "property list uchar int vertex_indices\nend_header\n")
+    with pytest.raises(MeshTooLargeError, match="huge.ply: has .* triangles"):
+        load_face(tmp_path / "huge.ply")
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".glb", ".off"])
+def test_a_mesh_over_the_size_limit_is_refused_in_any_format(tmp_path, monkeypatch, suffix):
+    sphere = trimesh.creation.icosphere(4)  # 2,562 vertices, 5,120 triangles
+    sphere.export(tmp_path / f"sphere{suffix}")
+    assert len(load_face(tmp_path / f"sphere{suffix}").vertices) == 2562
+    monkeypatch.setattr(meshio, "MAX_VERTICES", 2000)
+    with pytest.raises(MeshTooLargeError, match=f"sphere{suffix}: has 2,562 vertices, more than the 2,000"):
+        load_face(tmp_path / f"sphere{suffix}")
+
+
+def _textured(demo, grey):
+    _, artistic = demo
+    return facecore.Face(artistic.vertices, artistic.faces, artistic.uv, np.full((8, 8, 3), grey, np.uint8))
+
+
+@pytest.mark.parametrize("failing", [2, 3])
+def test_a_failed_export_keeps_the_previous_export(demo, tmp_path, monkeypatch, failing):
+    """The PNG's or the OBJ's rename fails after the MTL's (and the PNG's) went through: the
+    files already replaced get their previous versions back, all three as they were."""
+    written = save_obj(_textured(demo, 90), tmp_path / "out.obj")
+    before = {path.name: path.read_bytes() for path in written}
+    real_replace = os.replace
+    calls = []
+
+    def failing_replace(source, target):
+        calls.append(target)
+        if len(calls) == failing:
+            raise OSError(28, "No space left on device")
+        real_replace(source, target)
+
+    monkeypatch.setattr(os, "replace", failing_replace)
+    with pytest.raises(OutputError, match="No space left"):
+        save_obj(_textured(demo, 200), tmp_path / "out.obj")
+    assert {path.name: path.read_bytes() for path in tmp_path.iterdir()} == before
+    assert load_face(tmp_path / "out.obj").texture[0, 0].tolist() == [90, 90, 90]
+
+
+@pytest.mark.parametrize("length", [250, 255])
+def test_a_file_name_of_any_legal_length_exports(demo, tmp_path, length):
+    """The temporary names are short: a target name up to NAME_MAX (255 bytes) can be written."""
+    target = tmp_path / ("a" * (length - 4) + ".obj")
+    written = save_obj(_textured(demo, 90), target)
+    assert [len(path.name.encode()) for path in written] == [length] * 3
+    assert sorted(tmp_path.iterdir()) == sorted(written)
+    assert load_face(target).texture[0, 0].tolist() == [90, 90, 90]
+
+
+def _dead_pid() -> int:
+    import subprocess
+
+    finished = subprocess.Popen(["true"])
+    finished.wait()
+    return finished.pid
+
+
+def test_stale_parts_of_a_killed_process_are_swept_by_the_next_export(demo, tmp_path):
+    """Temporary files and folders a killed export left (its pid gone, untouched for
+    STALE_SECONDS) go when the folder is next written to; a live process's, a fresh one and a
+    user's own file stay."""
+    dead = _dead_pid()
+    old = os.stat(tmp_path).st_mtime - 2 * meshio.STALE_SECONDS
+    stale_file = tmp_path / f".embody-{dead}-k3j2h1.part"
+    stale_file.write_bytes(b"half an OBJ")
+    stale_folder = tmp_path / f".embody-{dead}-x9y8z7.part"
+    stale_folder.mkdir()
+    (stale_folder / "human-000.obj").write_bytes(b"a character")
+    live = tmp_path / f".embody-{os.getppid()}-aaaaaa.part"
+    live.write_bytes(b"being written")
+    fresh = tmp_path / f".embody-{dead}-bbbbbb.part"
+    fresh.write_bytes(b"just written")
+    mine = tmp_path / ".embody-notes.part"
+    mine.write_bytes(b"the user's")
+    for path in (stale_file, stale_folder, live, mine):
+        os.utime(path, (old, old))
+    written = save_obj(demo[0], tmp_path / "out.obj")
+    assert sorted(tmp_path.iterdir()) == sorted([*written, live, fresh, mine])

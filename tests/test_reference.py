@@ -1,10 +1,14 @@
 import numpy as np
+import pytest
 
+import facecore
+from facecore.errors import GeometryError, NonFiniteError
 from facecore.reference import (
     FACE_TRIANGLE_COUNT,
     FACE_VERTEX_COUNT,
     asset_path,
     is_reference_topology,
+    require_reference_topology,
     split_quads,
 )
 
@@ -72,3 +76,55 @@ def test_facecore_imports_from_a_source_tree_without_an_install():
     where, vertices = result.stdout.split()
     assert Path(where).resolve().parent == root / "facecore"
     assert vertices == "9409"
+
+
+def write_reference_obj(path, vertices, faces):
+    """An OBJ of the reference topology written vertex by vertex, as any exporter would (the
+    library's writer welds coincident vertices, which a collapsed face is made of)."""
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in vertices] + [
+        f"f {a} {b} {c}" for a, b, c in faces + 1
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def collapsed_half(vertices):
+    """Half the vertices moved onto one point: most triangles lose their area."""
+    collapsed = vertices.copy()
+    collapsed[: len(vertices) // 2] = vertices[0]
+    return collapsed
+
+
+DEGENERATE = {
+    "point": (lambda v: np.zeros_like(v) + [1.0, 2.0, 3.0], "all 9409 vertices are at one point"),
+    "line": (lambda v: v * [1.0, 0.0, 0.0] + [0.0, 5.0, 0.0], "on a line"),
+    "plane": (lambda v: v * [1.0, 1.0, 0.0], "flat: its vertices lie in a plane"),
+    "half collapsed": (collapsed_half, "triangles have no area"),
+    "1e30": (lambda v: v * 1e30, "its size fits no unit: 1e\\+30 times"),
+    "micrometres": (lambda v: v * 1e-6, "its size fits no unit"),
+}
+
+
+@pytest.mark.parametrize("kind", DEGENERATE)
+def test_degenerate_and_absurd_reference_faces_are_refused(reference, tmp_path, kind):
+    """Collapsed or absurdly sized faces in the reference topology are refused by the one check
+    both ways in share: reading the file and handing a face to a blend."""
+    change, message = DEGENERATE[kind]
+    vertices = change(np.array(reference.vertices))
+    face = facecore.Face(vertices, reference.faces, name=f"{kind}.obj")
+    with pytest.raises(GeometryError, match=f"{kind}.obj: .*{message}"):
+        require_reference_topology(face)
+    path = write_reference_obj(tmp_path / f"{kind}.obj", vertices, reference.faces)
+    with pytest.raises(GeometryError, match=f"{kind}.obj: .*{message}"):
+        facecore.load_face(path)
+
+
+def test_plausible_units_and_real_faces_pass_the_geometry_check(reference, demo, held_out):
+    for face in [*demo, held_out]:
+        require_reference_topology(face)
+    for scale in (0.01, 1 / 2.54, 10.0, 3.0, 0.004):  # m, in, mm, a giant, a figurine in m
+        require_reference_topology(facecore.Face(reference.vertices * scale, reference.faces))
+    nan = np.array(reference.vertices)
+    nan[5, 1] = np.nan
+    with pytest.raises(NonFiniteError):
+        require_reference_topology(facecore.Face(nan, reference.faces, name="nan.obj"))
