@@ -18,10 +18,10 @@ import dataclasses
 import functools
 import math
 import multiprocessing
+import multiprocessing.connection
 import os
 import shutil
 import signal
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,9 +31,18 @@ import numpy as np
 
 from .blend import DEFAULT_MODE, IdentityBlend, check_threshold
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
-from .errors import DatasetError, OutputError, ParameterError
+from .errors import DatasetError, OutputError, ParameterError, WorkerError
 from .frames import export_scale
-from .meshio import MESH_SUFFIXES, Face, atomic_file, load_face, png_bytes, save_obj
+from .meshio import (
+    MESH_SUFFIXES,
+    Face,
+    atomic_file,
+    load_face,
+    png_bytes,
+    save_obj,
+    sweep_stale_parts,
+    temporary_folder,
+)
 from .model import FaceModel
 from .reference import is_reference_topology
 from .registration import register
@@ -308,8 +317,6 @@ def _limit_threads() -> None:
 
     threadpool_limits(1)
     numba.set_num_threads(1)
-    # Ctrl-C reaches the whole process group; the parent alone handles it (and ends the pool).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _preview(face: Face):
@@ -362,11 +369,67 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+def _serve(connection) -> None:
+    """A worker: make the character of each position the parent sends, until it sends None."""
+    # Ctrl-C reaches the whole process group; the parent alone handles it (and ends the workers).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The parent ends its workers with SIGTERM: they die at once, not through a handler inherited
+    # from it (the CLI's turns SIGTERM into an exception).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _limit_threads()
+    try:
+        for position in iter(connection.recv, None):
+            try:
+                reply = (_make_one(position), None)
+            except Exception as error:  # the parent raises it: the first character's to fail
+                reply = (None, error)
+            connection.send(reply)
+    except (EOFError, BrokenPipeError):  # the parent is gone
+        pass
+
+
+def _died(process, position: int) -> WorkerError:
+    """The error for a worker that died while it made the character at ``position``."""
+    process.join(5)  # a dead worker whose pipe broke first may not have been reaped yet
+    code = process.exitcode
+    if code is None or code >= 0:
+        how = "stopped" if code is None else f"exited with code {code}"
+    else:
+        how = f"was killed by {signal.Signals(-code).name}"
+    hint = " (perhaps for lack of memory: try fewer --workers)" if code == -signal.SIGKILL else ""
+    return WorkerError(
+        f"a worker process {how} while making the character of {_label(_WORK.humans[position])}{hint}; "
+        "the crowd was not written"
+    )
+
+
+def _hand_out(connection, process, positions, busy: dict) -> None:
+    """Send a worker its next position (None when there is none left) and note what it is making."""
+    position = next(positions, None)
+    try:
+        connection.send(position)
+    except OSError:
+        if position is not None:
+            raise _died(process, position) from None
+    if position is None:
+        busy.pop(connection, None)
+    else:
+        busy[connection] = (process, position)
+
+
 def _run(count: int, workers: int, progress: Progress):
     """Make every character; yields (position, written, preview) as they finish.
 
     The first is made here, before any fork: it loads every numba kernel from its cache once
-    (about a second) instead of once per worker, and the workers inherit them loaded.
+    (about a second) instead of once per worker, and the workers inherit them loaded. The workers
+    are forked processes, each fed a position at a time through its own pipe. Their sentinels are
+    watched beside the pipes, so a worker that dies (killed, for example for lack of memory) is a
+    ``WorkerError`` at once: a pool would replace it and wait for its character for ever.
+
+    Raises
+    ------
+    WorkerError
+        A worker died before it finished.
     """
     from threadpoolctl import threadpool_limits
 
@@ -376,10 +439,45 @@ def _run(count: int, workers: int, progress: Progress):
             for position in range(1, count):
                 yield _make_one(position)
             return
+    progress(1 / count, f"1/{count} characters, forking {workers} processes")
     context = multiprocessing.get_context("fork")
-    with context.Pool(workers, initializer=_limit_threads) as pool:
-        progress(1 / count, f"1/{count} characters, forking {workers} processes")
-        yield from pool.imap_unordered(_make_one, range(1, count))
+    positions = iter(range(1, count))
+    busy: dict = {}  # each working worker's connection: (its process, the position it makes)
+    processes, connections = [], []
+    finished = False
+    try:
+        for _ in range(workers):
+            ours, theirs = context.Pipe()
+            process = context.Process(target=_serve, args=(theirs,), daemon=True)
+            process.start()
+            theirs.close()  # the worker holds the only other end: its death closes the pipe
+            processes.append(process)
+            connections.append(ours)
+            _hand_out(ours, process, positions, busy)
+        while busy:
+            watched = {process.sentinel: connection for connection, (process, _) in busy.items()}
+            ready = multiprocessing.connection.wait([*busy, *watched])
+            for connection in [item for item in ready if item in busy]:
+                process, position = busy[connection]
+                try:
+                    result, error = connection.recv()
+                except (EOFError, OSError):
+                    raise _died(process, position) from None
+                if error is not None:
+                    raise error
+                yield result
+                _hand_out(connection, process, positions, busy)
+            for sentinel in [item for item in ready if item in watched]:
+                if watched[sentinel] in busy:  # it ended with work in hand
+                    raise _died(*busy[watched[sentinel]])
+        finished = True
+    finally:
+        for process in processes:
+            if not finished:  # ended early: stop the workers still making characters
+                process.terminate()
+            process.join()
+        for connection in connections:
+            connection.close()
 
 
 def make_crowd(
@@ -462,7 +560,8 @@ def make_crowd(
     staging = None
     try:
         folder.mkdir(exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=".crowd-", suffix=".part", dir=folder))
+        sweep_stale_parts(folder)  # staging folders of crowds that were killed
+        staging = temporary_folder(folder)
         _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None, scale)
         written: list[list[Path]] = [[] for _ in humans]
         previews: list = [None] * len(humans)

@@ -332,3 +332,47 @@ def test_character_textures_read_back_with_either_deflate(cartoon_style, model, 
         facecore.save_obj(character, tmp_path / f"c{level}.obj", png_level=level)
         with Image.open(tmp_path / f"c{level}.png") as image:
             assert np.array_equal(np.asarray(image.convert("RGB")), character.texture)
+
+
+def test_a_worker_that_dies_ends_the_crowd_with_an_error_and_nothing_left(
+    model, cartoon_style, tmp_path, monkeypatch
+):
+    """A worker killed as the kernel's out-of-memory killer does (SIGKILL) is a WorkerError at
+    once, not a crowd that waits for its character for ever; its staging folder goes."""
+    import signal
+    import time
+
+    from facecore import crowd
+    from facecore.errors import WorkerError
+
+    parent = os.getpid()
+    real_save = crowd.save_obj
+
+    def dies_on_human_2(face, path, **kwargs):
+        if os.getpid() != parent and path.stem == "human-002":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real_save(face, path, **kwargs)
+
+    def hung(signum, frame):
+        raise AssertionError("the crowd still waits for the dead worker")
+
+    monkeypatch.setattr(crowd, "save_obj", dies_on_human_2)
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(120)
+    try:
+        started = time.perf_counter()
+        with pytest.raises(
+            WorkerError, match="killed by SIGKILL while making the character of held-out human 2"
+        ):
+            make_crowd(model, cartoon_style, 5, T, tmp_path / "new", workers=2)
+        assert time.perf_counter() - started < 60
+        assert not (tmp_path / "new").exists()
+        kept = tmp_path / "kept"
+        kept.mkdir()
+        (kept / "notes.txt").write_text("mine")
+        with pytest.raises(WorkerError):
+            make_crowd(model, cartoon_style, 5, T, kept, workers=2)
+        assert [p.name for p in kept.iterdir()] == ["notes.txt"]
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
