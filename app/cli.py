@@ -10,7 +10,9 @@ import argparse
 import gc
 import json
 import os
+import signal
 import sys
+import threading
 import traceback
 from pathlib import Path
 
@@ -66,44 +68,44 @@ def _command_build_model(args) -> int:
     return 0
 
 
-def _load_checked(path, landmarks=None):
-    """A face from a file; one that will need registering must pass registration's fast checks
-    (its mesh, its landmark sidecar and their layout) now, so that a bad input fails before the
-    model loads or the other input is registered."""
-    import facecore
+def _prepared(source, model):
+    """A checked input (``facecore.prepare.read_input``) made ready to blend, with a progress bar
+    while an own-topology mesh is registered."""
+    from facecore.prepare import prepare
 
-    face = facecore.load_face(path)
-    marks = facecore.read_landmarks(landmarks) if landmarks else None
-    facecore.registration.check_registrable(face, facecore.load_reference(), landmarks=marks, path=path)
-    return face
-
-
-def _registered(path, model, landmarks=None, face=None):
-    """A face from a file, registered to the reference unless it is in the reference topology already."""
-    import facecore
-
-    face = face if face is not None else facecore.load_face(path)
-    if facecore.reference.is_reference_topology(face.vertices, face.faces):
-        return face, None
-    marks = facecore.read_landmarks(landmarks) if landmarks else None
-    bar = _ProgressBar(f"registering {Path(path).name}")
+    if source.in_reference_topology:
+        return prepare(source, model)
+    bar = _ProgressBar(f"registering {source.path.name}")
     try:
-        registration = facecore.register(face, model, landmarks=marks, path=path, progress=bar)
+        return prepare(source, model, progress=bar)
     finally:
         bar.close()
-    return registration.face, registration
+
+
+def _output_folder(path) -> None:
+    """Make the folder an export goes in, as ``embody crowd`` does (not for a path that
+    ``check_output_path`` will refuse anyway)."""
+    from facecore.errors import OutputError
+
+    if Path(path).suffix.lower() != ".obj" or Path(path).parent.is_dir():
+        return
+    try:
+        Path(path).parent.mkdir(parents=True)
+    except OSError as error:
+        raise OutputError(f"cannot make the folder: {error.strerror or error}", Path(path).parent) from error
 
 
 def _command_register(args) -> int:
     import facecore
     from facecore.frames import export_scale
+    from facecore.prepare import read_input
 
+    _output_folder(args.output)
     facecore.meshio.check_output_path(args.output)
-    reference = facecore.load_reference()
-    loaded = _load_checked(args.mesh, args.landmarks)
-    face, registration = _registered(args.mesh, reference, args.landmarks, face=loaded)
-    if registration is None:
-        facecore.save_obj(face, args.output)
+    prepared = _prepared(read_input(args.mesh, args.landmarks), facecore.load_reference())
+    face, registration = prepared.face, prepared.registration
+    if not prepared.own_mesh:
+        facecore.save_obj(prepared.input.face, args.output)
         print(f"{args.mesh} is in the reference topology already; wrote it unchanged to {args.output}")
         return 0
     facecore.save_obj(face, args.output, scale=export_scale(False, args.units))
@@ -117,24 +119,34 @@ def _command_register(args) -> int:
     return 0
 
 
+def _artistic_input(prepared, reference_topology: bool):
+    """The artistic face as the blend takes it: on its own mesh unless ``--reference-topology``."""
+    from facecore.prepare import blend_input
+
+    return prepared.face if reference_topology else blend_input(prepared)
+
+
 def _command_blend(args) -> int:
     import facecore
     from facecore.blend import check_threshold
     from facecore.frames import export_scale
+    from facecore.prepare import read_input
 
     check_threshold(args.threshold)
     facecore.blend.check_amount(args.human_hue)
-    facecore.meshio.check_output_path(args.output)
     if not args.demo and (args.human is None or args.artistic is None):
         raise facecore.ParameterError("give both --human and --artistic, or --demo for the embedded faces")
-    demo_human, demo_artistic = facecore.demo_faces()
-    loaded = {path: _load_checked(path) for path in (args.human, args.artistic) if path}
+    _output_folder(args.output)
+    facecore.meshio.check_output_path(args.output)
+    human, artistic = facecore.demo_faces()
+    inputs = {
+        role: read_input(path) for role, path in (("human", args.human), ("artistic", args.artistic)) if path
+    }
     model = _load_model(args)
-    human = _registered(args.human, model, face=loaded[args.human])[0] if args.human else demo_human
-    artistic = demo_artistic
-    if args.artistic:
-        face, registration = _registered(args.artistic, model, face=loaded[args.artistic])
-        artistic = registration if registration is not None and not args.reference_topology else face
+    if "human" in inputs:
+        human = _prepared(inputs["human"], model)
+    if "artistic" in inputs:
+        artistic = _artistic_input(_prepared(inputs["artistic"], model), args.reference_topology)
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
     result = blend.at(args.threshold)
     written = facecore.save_obj(
@@ -165,6 +177,7 @@ def _command_crowd(args) -> int:
     import facecore
     from facecore.blend import check_threshold
     from facecore.crowd import check_output_folder, crowd_humans, make_crowd
+    from facecore.prepare import read_input
 
     check_threshold(args.threshold)
     humans = _crowd_humans(args.humans)
@@ -172,15 +185,13 @@ def _command_crowd(args) -> int:
     check_output_folder(args.output)
     if args.workers is not None and args.workers < 1:
         raise facecore.ParameterError(f"--workers must be at least 1, got {args.workers}")
-    artistic = _load_checked(args.artistic) if args.artistic else None
+    source = read_input(args.artistic) if args.artistic else None
     from .render import render_crowd
 
     model = _load_model(args)
-    if artistic is None:
-        artistic = facecore.demo_faces()[1]
-    else:
-        face, registration = _registered(args.artistic, model, face=artistic)
-        artistic = registration if registration is not None and not args.reference_topology else face
+    artistic = facecore.demo_faces()[1]
+    if source is not None:
+        artistic = _artistic_input(_prepared(source, model), args.reference_topology)
     bar = _ProgressBar("making the crowd")
     try:
         result = make_crowd(
@@ -271,6 +282,7 @@ def _command_evaluate(args) -> int:
     import facecore
     from facecore import evaluate
     from facecore.demo import DEMO_MESHES, demo_mesh_path
+    from facecore.prepare import read_input
 
     started = time.perf_counter()
     evaluate.check_counts(args.humans, args.texture_humans, args.questionnaires)
@@ -279,17 +291,17 @@ def _command_evaluate(args) -> int:
         from .recognition import check_available
 
         check_available()
-    loaded = {path: _load_checked(path) for path in args.artistic or ()}
+    sources = [read_input(path) for path in args.artistic or ()]
     evaluate.check_report_folder(args.output)
     model = _load_model(args)
     if args.artistic:
-        styles = [_registered(path, model, face=face)[0] for path, face in loaded.items()]
+        styles = [_prepared(source, model).face for source in sources]
     else:
         styles = [facecore.demo_faces()[1]]
         for name in DEMO_MESHES:
             if name != "human":
                 with importlib.resources.as_file(demo_mesh_path(name)) as file:
-                    styles.append(_registered(file, model)[0])
+                    styles.append(_prepared(read_input(file), model).face)
     humans = evaluate.held_out_humans(model, args.humans, args.texture_humans)
     network = None
     if args.network:
@@ -402,7 +414,7 @@ def _require_display(what: str) -> None:
 
 def _command_screenshot(args) -> int:
     _require_display("embody screenshot")
-    from .window import screenshot
+    from .start import screenshot
 
     print(f"wrote {screenshot(args.output, args.human, args.artistic, args.threshold, args.model)}")
     return 0
@@ -419,11 +431,17 @@ def _command_app(args) -> int:
     _require_display("the embody window")
     from facecore.model import default_model_path
 
-    from .window import open_window, run_until_closed
+    from .start import open_window, run_until_closed
 
+    bar = None
     if args.model is None and not default_model_path().exists():
         _end_start_up()  # a first start builds the model, for about 40 s: collect while it does
-    window = open_window(args.human, args.artistic, args.threshold, args.model)
+        bar = _ProgressBar("building the face model (first start only)")
+    try:
+        window = open_window(args.human, args.artistic, args.threshold, args.model, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     _end_start_up()
     if args.time_open:
         from .latency import report_open
@@ -686,6 +704,15 @@ def entry() -> int:
         gc.enable()
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is, so that its cleanups run as for Ctrl-C."""
+
+
+def _terminate(signum, frame) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the cleanup short
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     from facecore.errors import EmbodyError
 
@@ -697,11 +724,18 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = given
     if args.run is not _command_app:
         _end_start_up()
+    # A command killed with SIGTERM removes its temporary files as on Ctrl-C; the window's Qt loop
+    # cannot take an exception from a handler, and a signal handler needs the main thread.
+    terminable = args.run is not _command_app and threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if terminable else None
     try:
         return args.run(args)
     except EmbodyError as error:
         print(f"embody: error: {error}", file=sys.stderr)
         return EXIT_ERROR
+    except _Terminated:
+        print("embody: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("embody: interrupted", file=sys.stderr)
         return 130
@@ -713,6 +747,9 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_INTERNAL
+    finally:
+        if terminable:
+            signal.signal(signal.SIGTERM, previous or signal.SIG_DFL)
 
 
 if __name__ == "__main__":

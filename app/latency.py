@@ -20,6 +20,7 @@ import numpy as np
 import facecore
 
 from .window import SLIDER_STEPS, EmbodyWindow  # isort: skip  (before Qt: see window.py)
+from .start import application  # isort: skip
 from PySide6 import QtCore, QtWidgets  # isort: skip
 
 STAGES = ("core", "upload", "render", "paint", "total")
@@ -115,7 +116,7 @@ def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, floa
 
 def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: str | None = "goblin") -> dict:
     """Drag latency on the demo pair (and on an own-topology demo face), plus the opening time."""
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    app = application()
     model = facecore.load_model(model_path)
     human, artistic = facecore.demo_faces()
     report = {"display": {"platform": app.platformName()}, "rounds": []}

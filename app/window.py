@@ -1,21 +1,18 @@
 """The desktop window: human, result and artistic face side by side, and the identity slider.
 
-Only the result viewport re-renders on a slider change, and its mesh is updated in place. A
-slider event is solved at once, and the mouse moves that arrive meanwhile are compressed, so the
-picture never lags behind the slider. Loading a face (registration, preparing the blend) runs in a worker
-thread behind a progress dialog that can cancel it; the window keeps what it shows until the new
-face is ready, and keeps it for good if loading fails.
+The window draws a ``state.WindowState`` (the faces, the blend, the controls and their undo
+history) and forwards its controls to it. Only the result viewport re-renders on a slider change,
+and its mesh is updated in place. A slider event is solved at once, and the mouse moves that
+arrive meanwhile are compressed, so the picture never lags behind the slider. Loading a face and
+switching the mode run in a worker thread behind a progress dialog that can cancel them; the
+window keeps what it shows until the new blend is ready, and keeps it for good if that fails.
 """
 
 from __future__ import annotations
 
-import json
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
-
-import numpy as np
 
 # Everything big is imported before Qt on purpose: once PySide6 is loaded it reads the source of
 # every module imported after it (its __feature__ check), which cost about a second at start.
@@ -24,11 +21,12 @@ import facecore  # isort: skip
 import pyvista.plotting  # noqa: F401  isort: skip
 from facecore.blend import MODE_LABELS  # isort: skip
 from facecore.errors import CancelledError  # isort: skip
-from facecore.reference import is_reference_topology  # isort: skip
-from facecore.registration import sidecar_landmarks, sidecar_path  # isort: skip
+from facecore.prepare import read_input  # isort: skip
 from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
-from .session import SESSION_FILTER, FaceSource, Session, read_session, write_session
+from .recent import RecentFiles
+from .session import SESSION_FILTER, read_session, write_session
+from .state import ROLES, Loaded, WindowState
 from .tasks import BackgroundTask
 from .views import FaceView, titled
 
@@ -39,45 +37,8 @@ SLIDER_STEPS = 1000
 HUE_STEPS = 100
 SETTLE_MS = 120  # a drag that pauses this long shows the full result
 MESH_FILTER = f"Meshes ({' '.join('*' + suffix for suffix in facecore.meshio.MESH_SUFFIXES)});;All files (*)"
-RECENT_LIMIT = 8
-ROLES = ("human", "artistic")
-
-
-def _shown(face) -> facecore.Face:
-    """What a viewport shows of an input: the mesh as the user brought it, in the canonical frame
-    (centimetres, Y up) that every viewport shares, whatever its own units and axes."""
-    if isinstance(face, facecore.Registration):
-        return face.source.with_vertices(face.frame.to_canonical(face.source.vertices))
-    return facecore.registration.canonical_face(face, facecore.load_reference())
-
-
-def _shown_result(blend, t: float) -> facecore.Face:
-    """The result at t as the result viewport shows it: in the canonical frame, like the inputs."""
-    result = blend.at(t)
-    if blend.own_mesh is None:
-        return result
-    return result.with_vertices(blend.own_mesh.frame.to_canonical(result.vertices))
-
-
-def _prepared_face(face: facecore.Face, path, model, landmarks, progress):
-    """A loaded mesh made ready for blending: registered unless it is in the reference topology."""
-    if is_reference_topology(face.vertices, face.faces):
-        return face
-    return facecore.register(face, model, landmarks=landmarks, path=path, progress=progress)
-
-
-class _ValueCommand(QtGui.QUndoCommand):
-    """An undoable change of one control (the threshold slider, the mode, the human hue)."""
-
-    def __init__(self, window: EmbodyWindow, control: str, old, new, text: str):
-        super().__init__(text)
-        self.window, self.control, self.old, self.new = window, control, old, new
-
-    def redo(self) -> None:
-        self.window._set_control(self.control, self.new)
-
-    def undo(self) -> None:
-        self.window._set_control(self.control, self.old)
+SIZE = (1500, 680)
+"""The window's size where the screen has room; a smaller screen gets 90 % of it."""
 
 
 class EmbodyWindow(QtWidgets.QMainWindow):
@@ -86,27 +47,19 @@ class EmbodyWindow(QtWidgets.QMainWindow):
     Parameters
     ----------
     model : FaceModel
-    human, artistic : Face or Registration
+    human, artistic : PreparedFace, FaceInput, Face or Registration
     threshold : float
         The slider's start value in [0, 1].
     settings : QSettings, optional
         Where recent files are kept (the user's embody settings by default).
-    sources : dict of role to FaceSource, optional
-        The files the given faces came from (``None``: embedded demo faces), for sessions.
     """
 
-    def __init__(
-        self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None, sources=None
-    ):
+    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None):
         super().__init__()
         self.setWindowTitle("embody")
-        self.resize(1500, 680)
-        self.model, self.human, self.artistic = model, human, artistic
-        self.sources: dict[str, FaceSource | None] = {"human": None, "artistic": None, **(sources or {})}
-        self.mode, self.human_hue = facecore.DEFAULT_MODE, 0.0
-        self.blend = facecore.IdentityBlend(model, human, artistic, mode=self.mode)
-        self.settings = settings if settings is not None else QtCore.QSettings("embody", "embody")
-        self.undo_stack = QtGui.QUndoStack(self)
+        self._fit_screen()
+        self.state = WindowState(model, human, artistic, threshold)
+        self.recent = RecentFiles(settings if settings is not None else QtCore.QSettings("embody", "embody"))
         self.task: BackgroundTask | None = None
         self.picker: LandmarkPicker | None = None
         self.progress_dialog: QtWidgets.QProgressDialog | None = None
@@ -114,7 +67,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.drag_preview = True
         self._texture_stale = False
         self._restoring = False
-        self._committed = {"threshold": threshold, "mode": self.mode, "human_hue": 0.0}
 
         central = QtWidgets.QWidget(self)
         layout = QtWidgets.QVBoxLayout(central)
@@ -134,9 +86,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.setCentralWidget(central)
         self._build_menus()
 
-        self.human_view.show_face(_shown(human))
-        self.result_view.show_face(_shown_result(self.blend, threshold))
-        self.artistic_view.show_face(_shown(artistic))
+        self.human_view.show_face(self.state.shown("human"))
+        self.result_view.show_face(self.state.result())
+        self.artistic_view.show_face(self.state.shown("artistic"))
         self._link_cameras()
 
         self._pending: float | None = None
@@ -150,10 +102,30 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         self.slider.setValue(round(threshold * SLIDER_STEPS))
         self.mode_box.currentIndexChanged.connect(self._on_mode)
         self.hue_slider.valueChanged.connect(self._on_hue)
-        self.hue_slider.sliderReleased.connect(lambda: self._commit("human_hue", self.human_hue))
+        self.hue_slider.sliderReleased.connect(lambda: self._commit("human_hue", self.state.human_hue))
         self._show_status(threshold)
 
+    @property
+    def blend(self) -> facecore.IdentityBlend:
+        return self.state.blend
+
+    @property
+    def mode(self) -> str:
+        return self.state.mode
+
+    @property
+    def sources(self) -> dict:
+        return self.state.sources
+
     # --- layout -----------------------------------------------------------------------------
+
+    def _fit_screen(self) -> None:
+        screen = QtGui.QGuiApplication.primaryScreen()
+        room = screen.availableGeometry() if screen is not None else None
+        if room is None or (room.width() >= SIZE[0] and room.height() >= SIZE[1]):
+            self.resize(*SIZE)
+        else:
+            self.resize(min(SIZE[0], int(0.9 * room.width())), min(SIZE[1], int(0.9 * room.height())))
 
     def _build_controls(self, parent) -> QtWidgets.QHBoxLayout:
         controls = QtWidgets.QHBoxLayout()
@@ -206,12 +178,11 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         demo_menu = menu.addMenu("&Demo faces")
         for name in facecore.demo.DEMO_MESHES:
             role = "human" if name == "human" else "artistic"
+            path = str(facecore.demo.demo_mesh_path(name))
             self.open_actions.append(
                 self._action(
                     f"{name} ({role}, own topology)",
-                    lambda name=name, role=role: self.open_face(
-                        role, str(facecore.demo.demo_mesh_path(name))
-                    ),
+                    lambda role=role, path=path: self.open_face(role, path),
                     menu=demo_menu,
                 )
             )
@@ -223,12 +194,12 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         menu.addSeparator()
         self._action("&Quit", self.close, "Ctrl+Q", menu)
         edit = self.menuBar().addMenu("&Edit")
-        undo = self.undo_stack.createUndoAction(self, "&Undo")
-        undo.setShortcut(QtGui.QKeySequence.StandardKey.Undo)
-        redo = self.undo_stack.createRedoAction(self, "&Redo")
-        redo.setShortcuts([QtGui.QKeySequence.StandardKey.Redo, QtGui.QKeySequence("Ctrl+Shift+Z")])
-        edit.addAction(undo)
-        edit.addAction(redo)
+        self.undo_action = self._action("&Undo", self.undo, QtGui.QKeySequence.StandardKey.Undo, edit)
+        self.redo_action = self._action("&Redo", self.redo, QtGui.QKeySequence.StandardKey.Redo, edit)
+        self.redo_action.setShortcuts(
+            [QtGui.QKeySequence.StandardKey.Redo, QtGui.QKeySequence("Ctrl+Shift+Z")]
+        )
+        self._refresh_history()
         self._refresh_recent()
 
     def _link_cameras(self) -> None:
@@ -247,8 +218,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             if view is not source:
                 view.render()
 
-    # --- errors -----------------------------------------------------------------------------
-
     def _error(self, error: Exception) -> None:
         QtWidgets.QMessageBox.critical(self, "embody", str(error))
 
@@ -266,7 +235,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
     @property
     def busy(self) -> bool:
-        """Whether a face or session is still loading (a picker is open or a task is running)."""
+        """Whether a face, session or mode is still loading (a picker is open or a task is running)."""
         return self.task is not None or self.picker is not None
 
     def _on_slider(self, value: int) -> None:
@@ -277,9 +246,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             self._commit("threshold", self._pending)
         if not self._updating:
             self._apply_pending()
-
-    def _texture_at(self, t: float):
-        return self.blend.own_texture_at(t) if self.blend.own_mesh is not None else self.blend.texture_at(t)
 
     def _apply_pending(self) -> None:
         """Show the newest slider value, and any that arrives meanwhile.
@@ -301,11 +267,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         preview = self.drag_preview and self.slider.isSliderDown()
         try:
             started = time.perf_counter()
-            if self.blend.own_mesh is not None:
-                vertices = self.blend.own_mesh.frame.to_canonical(self.blend.own_vertices_at(t))
-            else:
-                vertices = self.blend.vertices_at(t)
-            texture = None if preview else self._texture_at(t)
+            self.state.set_threshold(t)
+            vertices = self.state.result_vertices(t)
+            texture = None if preview else self.state.result_texture(t)
             solved = time.perf_counter()
             self.result_view.update_face(vertices, texture)
         except Exception as error:  # an exception escaping a Qt slot aborts the process
@@ -325,67 +289,82 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         """Bring the texture up to the slider after a drag's geometry-only preview."""
         if not self._texture_stale or self._pending is not None:
             return
-        try:
-            self.result_view.update_face(None, self._texture_at(self.threshold))
-        except Exception as error:  # an exception escaping a Qt slot aborts the process
-            self._error(error)
-            return
+        self._guarded(lambda: self.result_view.update_face(None, self.state.result_texture(self.threshold)))
         self._texture_stale = False
 
     def _commit(self, control: str, value) -> None:
-        """Record a finished change of a control as one undo step (a whole drag is one step)."""
-        old = self._committed[control]
-        if self._restoring or old == value:
-            return
-        self._committed[control] = value
-        if control == "mode":
-            label = f"mode: {MODE_LABELS[value]}"
-        else:
-            label = f"{control.replace('_', ' ')} {value:.3f}"
-        self.undo_stack.push(_ValueCommand(self, control, old, value, label))
+        if not self._restoring:
+            self.state.commit(control, value)
+            self._refresh_history()
+
+    def _refresh_history(self) -> None:
+        history = self.state.history
+        self.undo_action.setEnabled(self.state.can_undo)
+        self.undo_action.setText(f"&Undo {history[-1].text}" if history else "&Undo")
+        self.redo_action.setEnabled(self.state.can_redo)
+
+    def undo(self) -> None:
+        step = self.state.undo()
+        if step is not None:
+            self._set_control(step.control, step.old)
+
+    def redo(self) -> None:
+        step = self.state.redo()
+        if step is not None:
+            self._set_control(step.control, step.new)
 
     def _set_control(self, control: str, value) -> None:
-        """Put a control to ``value`` without recording it (undo, redo, opening a session)."""
+        """Put a control to ``value`` without recording it (undo, redo)."""
         self._restoring = True
         try:
-            self._committed[control] = value
             if control == "threshold":
                 self.slider.setValue(round(value * SLIDER_STEPS))
             elif control == "mode":
-                self.mode_box.setCurrentIndex(list(MODE_LABELS).index(value))
+                self.mode_box.setCurrentIndex(self.mode_box.findData(value))
             else:
                 self.hue_slider.setValue(round(value * HUE_STEPS))
         finally:
             self._restoring = False
+        self._refresh_history()
 
     def _on_mode(self, index: int) -> None:
-        mode = self.mode_box.itemData(index)
-        try:
-            blend = facecore.IdentityBlend(
-                self.model, self.human, self.artistic, mode=mode, human_hue=self.human_hue
-            )
-        except Exception as error:
-            self._error(error)
+        """A new mode's blend is made off the GUI thread (seconds on an own mesh); the old one
+        stays on screen until it is ready."""
+        mode, state, record = self.mode_box.itemData(index), self.state, not self._restoring
+        if mode == state.mode:
             return
-        self.mode, self.blend = mode, blend
-        self._commit("mode", mode)
-        self._on_slider(self.slider.value())
+        if self.busy:
+            self.statusBar().showMessage("still loading; wait or cancel it first")
+            blocker = QtCore.QSignalBlocker(self.mode_box)
+            self.mode_box.setCurrentIndex(self.mode_box.findData(state.mode))
+            del blocker
+            return
+
+        def job(progress):
+            progress(0.1, f"preparing {MODE_LABELS[mode]}")
+            return Loaded(state.faces, state.style, state.blend_for(mode), mode, state.human_hue)
+
+        def done(loaded: Loaded) -> None:
+            self._adopt(loaded)
+            if record:
+                self._commit("mode", mode)
+
+        self._run(job, done, f"preparing {MODE_LABELS[mode]}…")
 
     def _on_hue(self, value: int) -> None:
         amount = value / HUE_STEPS
         try:
-            self.blend.set_human_hue(amount)
+            self.state.set_hue(amount)
         except Exception as error:
             self._error(error)
             return
-        self.human_hue = amount
         if not self.hue_slider.isSliderDown():
             self._commit("human_hue", amount)
         self._on_slider(self.slider.value())
 
     def _show_status(self, t: float) -> None:
         self.value_label.setText(f"t = {t:.3f}")
-        message = self.blend.describe(t)
+        message = self.state.blend.describe(t)
         if self.last_update:
             update = self.last_update
             message += (
@@ -400,9 +379,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         """Load a human or artistic face, from a dialog when no path is given.
 
         A mesh in the reference topology is used as it is; any other is registered, with the
-        given landmarks, its sidecar, or landmarks placed in the picker when it has neither. The
-        work runs in a worker thread; the faces shown stay until the new one is ready, and for
-        good if anything fails.
+        given landmarks, its sidecar, or landmarks placed in the picker when it has neither.
 
         Returns
         -------
@@ -417,69 +394,63 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             return False
         if path is None:
             path, _ = QtWidgets.QFileDialog.getOpenFileName(
-                self, f"Open {role} face", self._last_folder(), MESH_FILTER
+                self, f"Open {role} face", self.recent.folder(), MESH_FILTER
             )
             if not path:
                 return False
         try:
-            face = facecore.load_face(path)
-            if landmarks is None and not is_reference_topology(face.vertices, face.faces):
-                if sidecar_path(path).exists():
-                    landmarks = sidecar_landmarks(path)
-                else:
-                    return self._pick_landmarks(role, face, path)
+            source = read_input(path, landmarks, require_landmarks=False)
         except Exception as error:  # an exception escaping a Qt slot aborts the process
             self._error(error)
             return False
-        self._load({role: (face, Path(path), landmarks)})
+        if source.needs_landmarks:
+            return self._pick_landmarks(role, source)
+        self._load({role: source})
         return True
 
-    def _pick_landmarks(self, role: str, face: facecore.Face, path) -> bool:
+    def _pick_landmarks(self, role: str, source) -> bool:
         from .picker import LandmarkPicker  # with trimesh, which the default start does without
 
-        self.picker = LandmarkPicker(face, self.model.reference, path, self)
+        self.picker = LandmarkPicker(source.face, self.state.model.reference, source.path, self)
 
         def finished(result: int) -> None:
             picker, self.picker = self.picker, None
             picker.deleteLater()
             if result == QtWidgets.QDialog.DialogCode.Accepted:
-                self._load({role: (face, Path(path), dict(picker.landmarks))})
+                self._guarded(lambda: self._load({role: source.with_landmarks(dict(picker.landmarks))}))
 
         self.picker.finished.connect(finished)
         self.picker.open()
         return True
 
-    def _load(self, faces: dict, settings: dict | None = None) -> None:
-        """Prepare the faces in ``faces`` (role → (Face, path, landmarks)) and the blend off the GUI thread."""
-        model, mode, hue = (
-            self.model,
-            (settings or {}).get("mode", self.mode),
-            (settings or {}).get("human_hue", self.human_hue),
-        )
-        current = {"human": self.human, "artistic": self.artistic}
+    def _load(self, inputs: dict, settings: dict | None = None) -> None:
+        """Prepare the inputs (role → FaceInput or Face) and their blend off the GUI thread."""
+        state = self.state
 
         def job(progress):
-            prepared = dict(current)
-            for number, (role, (face, path, landmarks)) in enumerate(faces.items()):
-                share = 1.0 / len(faces)
+            return state.load(inputs, settings, progress)
 
-                def staged(fraction, message, number=number, role=role, share=share):
-                    progress((number + fraction) * share * 0.9, f"{role} face: {message}")
-
-                progress(number * share * 0.9, f"{role} face: preparing")
-                prepared[role] = _prepared_face(face, path, model, landmarks, staged)
-            progress(0.92, "preparing the blend")
-            blend = facecore.IdentityBlend(
-                model, prepared["human"], prepared["artistic"], mode=mode, human_hue=hue
+        def done(loaded: Loaded) -> None:
+            self._adopt(
+                loaded,
+                settings["threshold"] if settings else None,
+                roles=list(inputs),
+                session=bool(settings),
             )
-            return prepared, blend
+            for role in inputs:
+                source = state.sources[role]
+                if source is not None:
+                    self.recent.remember(role, source.path)
+            self._refresh_recent()
+            names = ", ".join(f"{role} {state.faces[role].face.name or 'face'}" for role in inputs)
+            self.statusBar().showMessage(f"loaded {names}", 5000)
 
-        sources = {
-            role: None if path is None else FaceSource(path, landmarks)
-            for role, (_, path, landmarks) in faces.items()
-        }
+        self._run(job, done, "Loading…")
+
+    def _run(self, job, done, label: str) -> None:
+        """Run ``job(progress)`` in a worker thread behind a progress dialog; ``done(result)`` after."""
         self.task = BackgroundTask(job, self)
-        self.progress_dialog = dialog = QtWidgets.QProgressDialog("Loading…", "Cancel", 0, 1000, self)
+        self.progress_dialog = dialog = QtWidgets.QProgressDialog(label, "Cancel", 0, 1000, self)
         dialog.setWindowTitle("embody")
         dialog.setWindowModality(QtCore.Qt.WindowModality.WindowModal)
         dialog.setMinimumDuration(400)
@@ -487,15 +458,35 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         dialog.setAutoReset(False)
         dialog.canceled.connect(self.cancel_loading)
         self.task.progressed.connect(self._on_progress)
-        self.task.succeeded.connect(lambda result: self._loaded(result, sources, settings))
+        self.task.succeeded.connect(lambda result: self._guarded(lambda: done(result)))
         self.task.failed.connect(self._load_failed)
         self.task.finished.connect(self._task_finished)
         for action in self.open_actions:
             action.setEnabled(False)
         self.task.start()
 
+    def _adopt(self, loaded: Loaded, threshold: float | None = None, *, roles=(), session=False) -> None:
+        """Show what a task made: new faces, a new mode's blend, a session's values."""
+        self.state.adopt(loaded, threshold, reset_history=session)
+        blockers = [QtCore.QSignalBlocker(w) for w in (self.mode_box, self.hue_slider, self.slider)]
+        self.mode_box.setCurrentIndex(self.mode_box.findData(self.state.mode))
+        self.hue_slider.setValue(round(self.state.human_hue * HUE_STEPS))
+        self.slider.setValue(round(self.state.threshold * SLIDER_STEPS))
+        del blockers
+        self._pending = None
+        changed = [self.result_view]
+        for role, view in (("human", self.human_view), ("artistic", self.artistic_view)):
+            if role in roles:
+                view.show_face(self.state.shown(role))
+                changed.append(view)
+        self.result_view.show_face(self.state.result())
+        for view in changed:
+            view.render()
+        self._refresh_history()
+        self._show_status(self.threshold)
+
     def cancel_loading(self) -> None:
-        """Stop the running registration at its next stage; what is shown stays."""
+        """Stop the running task at its next stage; what is shown stays."""
         if self.task is not None:
             self.task.requestInterruption()
 
@@ -504,47 +495,12 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             self.progress_dialog.setLabelText(message)
             self.progress_dialog.setValue(int(fraction * 1000))
 
-    def _loaded(self, result, sources: dict, settings: dict | None) -> None:
-        try:
-            prepared, blend = result
-            self.human, self.artistic, self.blend = prepared["human"], prepared["artistic"], blend
-            self.sources.update(sources)
-            if settings:
-                self._restore(settings)
-            changed = [self.result_view]
-            for role, view in (("human", self.human_view), ("artistic", self.artistic_view)):
-                if role in sources:
-                    view.show_face(_shown(prepared[role]))
-                    changed.append(view)
-            self.result_view.show_face(_shown_result(self.blend, self.threshold))
-            for view in changed:
-                view.render()
-            self._show_status(self.threshold)
-            for role, source in sources.items():
-                if source is not None:
-                    self._remember(role, source.path)
-            names = ", ".join(
-                f"{role} {source.path.name if source else 'demo face'}" for role, source in sources.items()
-            )
-            self.statusBar().showMessage(f"loaded {names}", 5000)
-        except Exception as error:
-            self._error(error)
-
-    def _restore(self, settings: dict) -> None:
-        """Put mode, hue and slider to a session's values; the blend already has them built in."""
-        self.mode, self.human_hue = settings["mode"], settings["human_hue"]
-        blockers = [QtCore.QSignalBlocker(w) for w in (self.mode_box, self.hue_slider, self.slider)]
-        self.mode_box.setCurrentIndex(list(MODE_LABELS).index(self.mode))
-        self.hue_slider.setValue(round(self.human_hue * HUE_STEPS))
-        self.slider.setValue(round(settings["threshold"] * SLIDER_STEPS))
-        del blockers
-        self._committed = {"threshold": self.threshold, "mode": self.mode, "human_hue": self.human_hue}
-        self._pending = None
-        self.undo_stack.clear()
-
     def _load_failed(self, error: Exception) -> None:
+        blocker = QtCore.QSignalBlocker(self.mode_box)
+        self.mode_box.setCurrentIndex(self.mode_box.findData(self.state.mode))
+        del blocker
         if isinstance(error, CancelledError):
-            self.statusBar().showMessage("loading cancelled; nothing changed", 5000)
+            self.statusBar().showMessage("cancelled; nothing changed", 5000)
         else:
             self._error(error)
 
@@ -559,29 +515,9 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         for action in self.open_actions:
             action.setEnabled(True)
 
-    # --- recent files -----------------------------------------------------------------------
-
-    def recent_files(self) -> list[tuple[str, str]]:
-        """(role, path) of the recently opened faces, newest first."""
-        try:
-            entries = json.loads(self.settings.value("recent", "[]"))
-        except (TypeError, ValueError):
-            return []
-        return [(role, path) for role, path in entries if role in ROLES and isinstance(path, str)]
-
-    def _remember(self, role: str, path) -> None:
-        entry = (role, str(Path(path).resolve()))
-        entries = [entry] + [e for e in self.recent_files() if e != entry]
-        self.settings.setValue("recent", json.dumps(entries[:RECENT_LIMIT]))
-        self.settings.setValue("folder", str(Path(entry[1]).parent))
-        self._refresh_recent()
-
-    def _last_folder(self) -> str:
-        return str(self.settings.value("folder", ""))
-
     def _refresh_recent(self) -> None:
         self.recent_menu.clear()
-        entries = self.recent_files()
+        entries = self.recent.entries()
         for role, path in entries:
             action = self.recent_menu.addAction(f"{Path(path).name}  ({role})")
             action.setToolTip(path)
@@ -592,12 +528,6 @@ class EmbodyWindow(QtWidgets.QMainWindow):
 
     # --- sessions and export ----------------------------------------------------------------
 
-    def session(self) -> Session:
-        """The window's state as a Session (faces, landmarks, slider, mode, hue)."""
-        return Session(
-            self.sources["human"], self.sources["artistic"], self.threshold, self.mode, self.human_hue
-        )
-
     def save_session(self, path: str | None = None) -> Path | None:
         """Write the session to ``path`` (from a dialog when not given)."""
         if path is None:
@@ -607,7 +537,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             if not path:
                 return None
         try:
-            written = write_session(self.session(), path)
+            written = write_session(self.state.session(), path)
         except Exception as error:
             self._error(error)
             return None
@@ -620,32 +550,22 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             return False
         if path is None:
             path, _ = QtWidgets.QFileDialog.getOpenFileName(
-                self, "Open session", self._last_folder(), SESSION_FILTER
+                self, "Open session", self.recent.folder(), SESSION_FILTER
             )
             if not path:
                 return False
         try:
             session = read_session(path)
-            demo_human, demo_artistic = facecore.demo_faces()
-            faces = {}
-            for role, source, demo in (
-                ("human", session.human, demo_human),
-                ("artistic", session.artistic, demo_artistic),
-            ):
-                if source is None:
-                    faces[role] = (demo, None, None)
-                    continue
-                face = facecore.load_face(source.path)
-                landmarks = source.landmarks
-                if landmarks is None and not is_reference_topology(face.vertices, face.faces):
-                    landmarks = sidecar_landmarks(source.path)
-                faces[role] = (face, source.path, landmarks)
+            demo = dict(zip(ROLES, facecore.demo_faces()))
+            inputs = {
+                role: demo[role] if source is None else read_input(source.path, source.landmarks)
+                for role, source in (("human", session.human), ("artistic", session.artistic))
+            }
         except Exception as error:
             self._error(error)
             return False
-        self._load(
-            faces, {"mode": session.mode, "human_hue": session.human_hue, "threshold": session.threshold}
-        )
+        settings = {"mode": session.mode, "human_hue": session.human_hue, "threshold": session.threshold}
+        self._load(inputs, settings)
         return True
 
     def export_result(self, path: str | None = None) -> list[Path] | None:
@@ -657,8 +577,7 @@ class EmbodyWindow(QtWidgets.QMainWindow):
             if not path:
                 return None
         try:
-            scale = facecore.frames.export_scale(self.blend.own_mesh is not None)
-            written = facecore.save_obj(self.blend.at(self.threshold), path, scale=scale)
+            written = self.state.export(path)
         except Exception as error:
             self._error(error)
             return None
@@ -675,89 +594,5 @@ class EmbodyWindow(QtWidgets.QMainWindow):
         for view in self.views:
             view.close()
         # Qt may destroy this object only at exit; the core must not wait for that.
-        self.blend = self.model = self.human = self.artistic = None
+        self.state = None
         super().closeEvent(event)
-
-
-def _model_with_progress(app: QtWidgets.QApplication) -> facecore.FaceModel:
-    dialog = QtWidgets.QProgressDialog("Building the face model (first start only)…", None, 0, 100)
-    dialog.setWindowTitle("embody")
-    dialog.setMinimumDuration(300)
-
-    def progress(fraction: float, message: str) -> None:
-        dialog.setLabelText(f"Building the face model (first start only): {message}")
-        dialog.setValue(int(100 * fraction))
-        app.processEvents()
-
-    try:
-        return facecore.load_model(progress=progress)
-    finally:
-        dialog.close()
-
-
-def _faces(human: str | None, artistic: str | None, model) -> tuple[object, object, dict]:
-    """The faces to open the window on: files (registered when needed) or the embedded demo faces."""
-    demo_human, demo_artistic = facecore.demo_faces()
-    faces, sources = {}, {}
-    for role, path, demo in (("human", human, demo_human), ("artistic", artistic, demo_artistic)):
-        if path is None:
-            faces[role], sources[role] = demo, None
-            continue
-        face = facecore.load_face(path)
-        landmarks = None if is_reference_topology(face.vertices, face.faces) else sidecar_landmarks(path)
-        faces[role] = _prepared_face(face, path, model, landmarks, None)
-        sources[role] = FaceSource(Path(path), landmarks)
-    return faces["human"], faces["artistic"], sources
-
-
-def _grab(window: QtWidgets.QWidget) -> np.ndarray:
-    image = window.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
-    pixels = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
-    return pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
-
-
-def open_window(
-    human: str | None = None,
-    artistic: str | None = None,
-    threshold: float = 0.5,
-    model_path: str | None = None,
-) -> EmbodyWindow:
-    """Show the window on the given mesh files (the demo faces for what is not given), with the
-    model from ``model_path`` or the cached default (built behind a progress dialog the first time)."""
-    facecore.blend.check_threshold(threshold)
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    model = facecore.load_model(model_path) if model_path else _model_with_progress(app)
-    human_face, artistic_face, sources = _faces(human, artistic, model)
-    window = EmbodyWindow(model, human_face, artistic_face, threshold, sources=sources)
-    window.show()
-    return window
-
-
-def run_until_closed() -> int:
-    """Run the event loop until the last window closes; the exit code."""
-    return QtWidgets.QApplication.instance().exec()
-
-
-def screenshot(
-    path,
-    human: str | None = None,
-    artistic: str | None = None,
-    threshold: float = 0.5,
-    model_path: str | None = None,
-) -> Path:
-    """Open the window on an X display, render it and save it as a PNG (atomically)."""
-    from .render import save_png
-
-    facecore.blend.check_threshold(threshold)
-    facecore.meshio.check_output_path(Path(path).with_suffix(".obj"))
-    window = open_window(human, artistic, threshold, model_path)
-    app = QtWidgets.QApplication.instance()
-    try:
-        for _ in range(10):
-            app.processEvents()
-        for view in window.views:
-            view.render()
-        rgb = _grab(window)
-    finally:
-        window.close()
-    return save_png(rgb, path)

@@ -19,9 +19,11 @@ imports this module (for sidecars and sessions) but fits nothing, and they cost 
 
 from __future__ import annotations
 
+import errno
 import json
 import os
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -32,7 +34,7 @@ import scipy.sparse as sp
 from .errors import InputError
 from .frames import Frame, landmark_frame, similarity, units_frame
 from .gradients import VertexNormals, face_normals, vertex_face_incidence
-from .meshio import Face, atomic_file, first_occurrence_ids
+from .meshio import Face, atomic_file, check_mesh_size, first_occurrence_ids
 from .reference import Reference, is_reference_topology
 from .solve import CholeskyFactor
 
@@ -40,6 +42,7 @@ if TYPE_CHECKING:
     import trimesh
 
 MIN_LANDMARKS = 8
+LANDMARK_COUNT = 68
 STIFFNESS_SCHEDULE = (50.0, 12.0, 3.0, 0.8)
 ITERATIONS_PER_STAGE = 6
 LANDMARK_WEIGHT = 10.0
@@ -132,14 +135,23 @@ def read_landmarks(path: str | os.PathLike) -> dict[int, np.ndarray]:
     Raises
     ------
     LandmarkError
-        Missing, not JSON, of the wrong shape, with indices outside 0–67 or non-finite points.
+        Missing (or a symlink loop), unreadable, not JSON, nested too deeply, of the wrong shape,
+        with indices outside 0–67 or non-finite points.
     """
     path = Path(path)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise LandmarkError("landmark file not found", path) from None
-    except (OSError, ValueError) as error:
+    except RecursionError:
+        raise LandmarkError("landmark file is not a sidecar: its JSON is too deeply nested", path) from None
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            raise LandmarkError(
+                "landmark file is a symlink loop (too many levels of symbolic links)", path
+            ) from None
+        raise LandmarkError(f"cannot read the landmark file ({error.strerror or error})", path) from None
+    except ValueError as error:
         raise LandmarkError(f"landmark file is not valid JSON ({error})", path) from None
     return parse_landmarks(data, path)
 
@@ -155,25 +167,72 @@ def parse_landmarks(data, path=None) -> dict[int, np.ndarray]:
     points = data.get("ibug68") if isinstance(data, dict) else None
     if not isinstance(points, dict):
         raise LandmarkError('landmark file needs an "ibug68" object of index: [x, y, z]', path)
-    landmarks = {}
-    for key, value in points.items():
+    return check_landmarks(points, path)
+
+
+_INDEX_TEXT = re.compile(r"[+-]?[0-9]+")
+
+
+def _landmark_index(key, path) -> int:
+    """An iBUG-68 index from a dict key: an int, or its decimal text (JSON keys are strings)."""
+    integer = isinstance(key, (int, np.integer)) and not isinstance(key, (bool, np.bool_))
+    if not (integer or (isinstance(key, str) and _INDEX_TEXT.fullmatch(key.strip()))):
+        raise LandmarkError(f"landmark key {key!r} is not an iBUG-68 index (an integer 0-67)", path)
+    index = int(key)
+    if not 0 <= index < LANDMARK_COUNT:
+        raise LandmarkError(f"landmark {key!r} must be an index 0-67", path)
+    return index
+
+
+def check_landmarks(landmarks, path=None) -> dict[int, np.ndarray]:
+    """Validate landmarks given as a dict, from a sidecar or by a caller of :func:`register`.
+
+    Parameters
+    ----------
+    landmarks : mapping of int (or its decimal text) to (3,) array-like
+        iBUG-68 index (0–67) to point.
+    path : path or str, optional
+        What the landmarks belong to, for the message.
+
+    Returns
+    -------
+    landmarks : dict of int to (3,) float64
+
+    Raises
+    ------
+    LandmarkError
+        Not a mapping, a key that is not an index 0–67 (a bool, a float, -1, 68), an index given
+        twice (``3`` and ``"3"``), or a point that is not three finite numbers.
+    """
+    if not isinstance(landmarks, Mapping):
+        raise LandmarkError(
+            f"landmarks must be a dict of iBUG-68 index (0-67) to [x, y, z], not a {type(landmarks).__name__}",
+            path,
+        )
+    checked: dict[int, np.ndarray] = {}
+    for key, value in landmarks.items():
+        index = _landmark_index(key, path)
+        if index in checked:
+            raise LandmarkError(f"landmark {index} is given twice", path)
         try:
-            index = int(key)
             point = np.asarray(value, np.float64)
         except (TypeError, ValueError):
-            raise LandmarkError(f"landmark {key!r} is not an index with [x, y, z]", path) from None
-        if not 0 <= index < 68 or point.shape != (3,):
-            raise LandmarkError(f"landmark {key!r} must be an index 0-67 with [x, y, z]", path)
+            point = None
+        if point is None or point.shape != (3,):
+            shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+            raise LandmarkError(
+                f"landmark {index} must be a point [x, y, z] of three numbers, not {shown}", path
+            )
         if not np.isfinite(point).all():
             raise LandmarkError(f"landmark {index} has a non-finite coordinate", path)
-        landmarks[index] = point
-    return landmarks
+        checked[index] = point
+    return checked
 
 
 def sidecar_landmarks(mesh_path: str | os.PathLike) -> dict[int, np.ndarray]:
     """The landmarks of the sidecar beside a mesh, with an error naming the mesh when there is none."""
     sidecar = sidecar_path(mesh_path)
-    if not sidecar.exists():
+    if not sidecar.exists() and not sidecar.is_symlink():  # a broken link or loop: read_landmarks says which
         raise LandmarkError(
             f"not in the reference topology and no landmark file {sidecar.name} beside it; "
             f"registration needs at least {MIN_LANDMARKS} landmarks",
@@ -200,8 +259,11 @@ def _check_landmark_shape(landmarks: dict[int, np.ndarray], path) -> None:
         )
     points = np.array(list(landmarks.values()))
     centred = points - points.mean(axis=0)
-    singular = np.linalg.svd(centred, compute_uv=False)
-    if singular[0] <= 0 or singular[1] < 0.05 * singular[0]:
+    peak = np.abs(centred).max()
+    if peak == 0:
+        raise LandmarkError(f"all {len(points)} landmarks are at one point; they cannot fix a face", path)
+    singular = np.linalg.svd(centred / peak, compute_uv=False)  # scaled: squares of 1e200 overflow
+    if singular[1] < 0.05 * singular[0]:
         raise LandmarkError("landmarks are (nearly) collinear; they cannot fix an orientation", path)
 
 
@@ -253,6 +315,7 @@ def weld_by_position(vertices: np.ndarray, tolerance: float) -> np.ndarray:
 def _check_mesh(face: Face, path) -> np.ndarray:
     """Refuse what cannot be a face's surface; weld the seams and return each triangle's part
     (connected over welded edges), (m,) int64."""
+    check_mesh_size(len(face.vertices), len(face.faces), path)
     if len(face.vertices) < 50 or len(face.faces) < 50:
         raise RegistrationError(f"mesh has only {len(face.vertices)} vertices; too small to be a face", path)
     corners = face.vertices[face.faces]
@@ -647,12 +710,11 @@ def register(
     ------
     LandmarkError, RegistrationError
     """
-    import trimesh
-
     reference = getattr(model, "reference", model)
     label = path if path is not None else (face.name or None)
     if is_reference_topology(face.vertices, face.faces):
         return _passed_through(face, reference)
+    import trimesh  # here, so a reference-topology face (the default start's) goes without it
 
     parts, indices, own_points = _fast_checks(face, reference, landmarks, path, label)
     vertices = reference.landmarks[indices]
@@ -725,6 +787,8 @@ def _fast_checks(face: Face, reference: Reference, landmarks, path, label):
         if path is None:
             raise LandmarkError("no landmarks given and no mesh path to find a sidecar beside", label)
         landmarks = sidecar_landmarks(path)
+    else:
+        landmarks = check_landmarks(landmarks, label)
     _check_landmark_shape(landmarks, label)
     indices = np.array(sorted(landmarks))
     points = np.array([landmarks[i] for i in indices])

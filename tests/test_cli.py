@@ -116,9 +116,17 @@ def test_threshold_out_of_range(tmp_path, value):
     assert_one_line_error(run("blend", "--demo", "-t", value, "-o", tmp_path / "o.obj"), "threshold")
 
 
+def test_blend_makes_a_missing_output_folder(tmp_path):
+    target = tmp_path / "new" / "deeper" / "o.obj"
+    result = run("blend", "--demo", "-t", 0.5, "-o", target)
+    assert result.returncode == 0, result.stderr
+    assert len(facecore.load_face(target).vertices) == 9409
+
+
 def test_unwritable_output(tmp_path):
+    (tmp_path / "file").write_text("not a folder")
     assert_one_line_error(
-        run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "no" / "o.obj"), "does not exist"
+        run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "file" / "o.obj"), "cannot make the folder"
     )
     assert_one_line_error(run("blend", "--demo", "-t", 0.5, "-o", tmp_path / "o.stl"), "must end in .obj")
 
@@ -183,3 +191,97 @@ def test_version_prints_the_installed_version():
     result = run("--version")
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == f"embody {version('embody')}"
+
+
+@pytest.mark.parametrize(
+    "kind, scale, fragment",
+    [("flat", [1.0, 1.0, 0.0], "it is flat"), ("huge", [1e30, 1e30, 1e30], "its size fits no unit")],
+)
+def test_a_degenerate_or_absurd_face_in_the_reference_topology_is_one_line(
+    reference, model_file, tmp_path, kind, scale, fragment
+):
+    facecore.save_obj(facecore.Face(reference.vertices * scale, reference.faces), tmp_path / f"{kind}.obj")
+    result = run(
+        "blend",
+        "--human",
+        tmp_path / f"{kind}.obj",
+        "--demo",
+        "-t",
+        0.5,
+        "--model",
+        model_file,
+        "-o",
+        tmp_path / "out.obj",
+    )
+    assert_one_line_error(result, f"{kind}.obj", fragment)
+    assert not (tmp_path / "out.obj").exists()
+
+
+def test_a_mesh_over_the_size_limit_is_one_line(tmp_path):
+    from facecore.meshio import MAX_VERTICES
+
+    (tmp_path / "scan.obj").write_bytes(b"v 0 0 0\n" * (MAX_VERTICES + 1) + b"f 1 2 3\n")
+    result = run("blend", "--human", tmp_path / "scan.obj", "--demo", "-t", 0.5, "-o", tmp_path / "out.obj")
+    assert_one_line_error(result, "scan.obj", "500,001 vertices", "decimate")
+
+
+PAUSED_EXPORT = """
+import os, sys, time
+real_replace = os.replace
+
+def paused(source, target):
+    real_replace(source, target)
+    if str(target).endswith(".mtl"):  # the MTL is replaced, the PNG and the OBJ are not yet
+        print("paused", flush=True)
+        time.sleep(60)
+
+os.replace = paused
+from embody.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_sigterm_during_an_export_keeps_the_previous_one_and_leaves_no_parts(model_file, demo, tmp_path):
+    """SIGTERM in the middle of the renames: the CLI stops as on Ctrl-C, through the export's
+    cleanup, so the previous export is whole again and no temporary file is left."""
+    import signal
+
+    previous = facecore.save_obj(demo[0], tmp_path / "out.obj")
+    before = {path.name: path.read_bytes() for path in previous}
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            PAUSED_EXPORT,
+            "blend",
+            "--demo",
+            "-t",
+            0.5,
+            "--model",
+            model_file,
+            "-o",
+            tmp_path / "out.obj",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert child.stdout.readline().strip() == "paused", child.stderr.read()
+        child.send_signal(signal.SIGTERM)
+        _, stderr = child.communicate(timeout=60)
+    finally:
+        child.kill()
+    assert child.returncode == 128 + signal.SIGTERM, stderr
+    assert stderr.strip().splitlines() == ["embody: terminated"]
+    assert {path.name: path.read_bytes() for path in tmp_path.iterdir()} == before
+
+
+def test_save_png_turns_a_failed_write_into_an_output_error(tmp_path):
+    from embody.render import save_png
+
+    (tmp_path / "sheet.png").mkdir()
+    with pytest.raises(facecore.OutputError, match="sheet.png: cannot write"):
+        save_png(np.zeros((4, 4, 3), np.uint8), tmp_path / "sheet.png")
+    assert [p.name for p in tmp_path.iterdir()] == ["sheet.png"]
+    assert save_png(np.zeros((4, 4, 3), np.uint8), tmp_path / "other.png").stat().st_size > 0

@@ -180,8 +180,11 @@ def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, 
     )
 
 
-def choose_mode(window, mode: str) -> None:
+def choose_mode(window, mode: str, qtbot=None) -> None:
+    """Pick a mode in the box; its blend is made off the GUI thread, so wait for it."""
     window.mode_box.setCurrentIndex(window.mode_box.findData(mode))
+    if qtbot is not None:
+        wait_loaded(window, qtbot)
 
 
 def test_the_imprint_is_the_first_mode_and_the_default(window):
@@ -198,7 +201,7 @@ def test_mode_switch_changes_the_result(window, qtbot):
     window.slider.setValue(300)
     qtbot.waitUntil(lambda: window._pending is None)
     engineered = np.array(window.result_view.mesh.points)
-    choose_mode(window, "linear")
+    choose_mode(window, "linear", qtbot)
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.blend.mode == "linear"
     assert np.abs(np.array(window.result_view.mesh.points) - engineered).max() > 0.01
@@ -216,7 +219,7 @@ def test_save_session_then_reopen_gives_the_same_result(
     facecore.save_obj(other, tmp_path / "five.obj")
     assert window.open_face("human", str(tmp_path / "five.obj"))
     wait_loaded(window, qtbot)
-    choose_mode(window, "transfer")
+    choose_mode(window, "transfer", qtbot)
     window.slider.setValue(321)
     qtbot.waitUntil(lambda: window._pending is None)
     expected = np.array(window.result_view.mesh.points)
@@ -253,20 +256,24 @@ def test_a_corrupt_session_shows_an_error_and_changes_nothing(window, tmp_path, 
 def test_undo_and_redo_slider_and_mode_changes(window, qtbot):
     start = np.array(window.result_view.mesh.points)
     window.slider.setValue(100)
-    choose_mode(window, "linear")
+    choose_mode(window, "linear", qtbot)
     qtbot.waitUntil(lambda: window._pending is None)
-    assert window.undo_stack.count() == 2
-    window.undo_stack.undo()
+    assert [step.control for step in window.state.history] == ["threshold", "mode"]
+    assert window.undo_action.text() == "&Undo mode: linear interpolation"
+    window.undo_action.trigger()
+    wait_loaded(window, qtbot)
     qtbot.waitUntil(lambda: window._pending is None)
-    assert window.mode == "imprint" and window.threshold == pytest.approx(0.1)
-    window.undo_stack.undo()
+    assert window.mode == "imprint" == window.blend.mode and window.threshold == pytest.approx(0.1)
+    window.undo_action.trigger()
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.threshold == pytest.approx(0.5)
     assert np.allclose(np.array(window.result_view.mesh.points), start, atol=1e-9)
-    window.undo_stack.redo()
-    window.undo_stack.redo()
+    assert not window.undo_action.isEnabled()
+    window.redo_action.trigger()
+    window.redo_action.trigger()
+    wait_loaded(window, qtbot)
     qtbot.waitUntil(lambda: window._pending is None)
-    assert window.mode == "linear" and window.threshold == pytest.approx(0.1)
+    assert window.mode == "linear" == window.blend.mode and window.threshold == pytest.approx(0.1)
 
 
 def test_a_whole_drag_is_one_undo_step(window, qtbot):
@@ -276,8 +283,8 @@ def test_a_whole_drag_is_one_undo_step(window, qtbot):
     window.slider.setSliderDown(False)
     window.slider.sliderReleased.emit()
     qtbot.waitUntil(lambda: window._pending is None)
-    assert window.undo_stack.count() == 1
-    window.undo_stack.undo()
+    assert len(window.state.history) == 1
+    window.undo()
     assert window.threshold == pytest.approx(0.5)
 
 
@@ -304,7 +311,7 @@ def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(
     window.human_view.dropEvent(drop)
     wait_loaded(window, qtbot)
     assert np.allclose(np.array(window.human_view.mesh.points), other.vertices, atol=1e-6)
-    assert window.recent_files()[0] == ("human", str((tmp_path / "seven.obj").resolve()))
+    assert window.recent.entries()[0] == ("human", str((tmp_path / "seven.obj").resolve()))
     assert window.recent_menu.actions()[0].text().startswith("seven.obj")
 
 
@@ -315,7 +322,9 @@ def test_an_own_topology_face_registers_in_the_background(window, qtbot):
     assert window.busy
     wait_loaded(window, qtbot, timeout=120_000)
     assert window.blend.own_mesh is not None
-    assert len(window.result_view.mesh.points) == len(window.artistic.source.vertices)
+    assert len(window.result_view.mesh.points) == len(
+        window.state.faces["artistic"].registration.source.vertices
+    )
     assert window.sources["artistic"].landmarks is not None
 
 

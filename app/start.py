@@ -1,0 +1,111 @@
+"""Opening the window: the Qt application, the model (built behind a progress dialog on the
+first start, with Cancel and progress in the terminal too), the faces from files or the demo."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .window import EmbodyWindow  # isort: skip  (before Qt: see window.py)
+import facecore  # isort: skip
+from facecore.errors import CancelledError  # isort: skip
+from facecore.prepare import prepare_file  # isort: skip
+from PySide6 import QtGui, QtWidgets  # isort: skip
+
+APPLICATION = "embody"
+
+
+def application() -> QtWidgets.QApplication:
+    """The Qt application, named, so Qt's settings and caches go under "embody" and not under
+    the name of whatever script started the process."""
+    QtWidgets.QApplication.setApplicationName(APPLICATION)
+    QtWidgets.QApplication.setOrganizationName(APPLICATION)
+    return QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+
+
+def _model_with_progress(app: QtWidgets.QApplication, terminal=None) -> facecore.FaceModel:
+    """The cached model, or one built behind a dialog that can cancel the build."""
+    if facecore.model.default_model_path().exists():
+        return facecore.load_model()
+    dialog = QtWidgets.QProgressDialog("Building the face model (first start only)…", "Cancel", 0, 100)
+    dialog.setWindowTitle("embody")
+    dialog.setMinimumDuration(0)
+
+    def progress(fraction: float, message: str) -> None:
+        if terminal is not None:
+            terminal(fraction, message)
+        app.processEvents()
+        if dialog.wasCanceled():
+            raise CancelledError("the first start's model build was cancelled; nothing was saved")
+        dialog.setLabelText(f"Building the face model (first start only): {message}")
+        dialog.setValue(int(100 * fraction))
+
+    try:
+        return facecore.load_model(progress=progress)
+    finally:
+        dialog.close()
+
+
+def _faces(human: str | None, artistic: str | None, model) -> tuple[object, object]:
+    """The faces to open the window on: files (registered when needed) or the embedded demo faces."""
+    demo_human, demo_artistic = facecore.demo_faces()
+    return tuple(
+        demo if path is None else prepare_file(path, model)
+        for path, demo in ((human, demo_human), (artistic, demo_artistic))
+    )
+
+
+def open_window(
+    human: str | None = None,
+    artistic: str | None = None,
+    threshold: float = 0.5,
+    model_path: str | None = None,
+    progress=None,
+) -> EmbodyWindow:
+    """Show the window on the given mesh files (the demo faces for what is not given), with the
+    model from ``model_path`` or the cached default (built behind a progress dialog the first
+    time, reporting also to ``progress(fraction, message)``)."""
+    facecore.blend.check_threshold(threshold)
+    app = application()
+    model = facecore.load_model(model_path) if model_path else _model_with_progress(app, progress)
+    window = EmbodyWindow(model, *_faces(human, artistic, model), threshold)
+    window.show()
+    return window
+
+
+def run_until_closed() -> int:
+    """Run the event loop until the last window closes; the exit code."""
+    return QtWidgets.QApplication.instance().exec()
+
+
+def _grab(window: QtWidgets.QWidget) -> np.ndarray:
+    image = window.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    pixels = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
+    return pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
+
+
+def screenshot(
+    path,
+    human: str | None = None,
+    artistic: str | None = None,
+    threshold: float = 0.5,
+    model_path: str | None = None,
+) -> Path:
+    """Open the window on an X display, render it and save it as a PNG (atomically)."""
+    from .render import save_png
+
+    facecore.blend.check_threshold(threshold)
+    facecore.meshio.check_output_path(Path(path).with_suffix(".obj"))
+    window = open_window(human, artistic, threshold, model_path)
+    app = QtWidgets.QApplication.instance()
+    try:
+        for _ in range(10):
+            app.processEvents()
+        for view in window.views:
+            view.render()
+        rgb = _grab(window)
+    finally:
+        window.close()
+    return save_png(rgb, path)

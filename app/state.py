@@ -1,0 +1,273 @@
+"""What the window shows, without Qt: the two faces, the blend, the slider, the mode, the hue and
+their undo history.
+
+The window draws a ``WindowState`` and forwards its controls to it; tests drive it directly. Work
+that takes seconds (registering a mesh, a new blend) is split into a pure function that makes the
+new parts (``prepare_faces``, ``WindowState.blend_for``), which the window runs off the GUI
+thread, and a quick ``adopt`` that takes them in.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import facecore
+from facecore.blend import DEFAULT_MODE, MODES, check_amount, check_threshold
+from facecore.errors import ParameterError
+from facecore.frames import export_scale
+from facecore.meshio import Face
+from facecore.prepare import FaceInput, PreparedFace, blend_input, prepare
+from facecore.registration import Registration
+from facecore.style import Style
+
+from .session import FaceSource, Session
+
+ROLES = ("human", "artistic")
+CONTROLS = ("threshold", "mode", "human_hue")
+UNDO_LIMIT = 200
+"""Undo steps kept; older ones are dropped (a whole drag is one step)."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """One undoable change of a control."""
+
+    control: str
+    old: object
+    new: object
+
+    @property
+    def text(self) -> str:
+        if self.control == "mode":
+            return f"mode: {facecore.blend.MODE_LABELS[self.new]}"
+        return f"{self.control.replace('_', ' ')} {self.new:.3f}"
+
+
+@dataclass(frozen=True)
+class Loaded:
+    """Faces and a blend made off the GUI thread, for ``WindowState.adopt``."""
+
+    faces: dict[str, PreparedFace]
+    style: Style
+    blend: facecore.IdentityBlend
+    mode: str
+    human_hue: float
+
+
+def check_control(control: str, value):
+    """A control's value, validated (the slider and hue in [0, 1], the mode one of ``MODES``)."""
+    if control == "mode":
+        if value not in MODES:
+            raise ParameterError(f"mode must be one of {', '.join(MODES)}, got {value!r}")
+        return value
+    if control == "threshold":
+        return check_threshold(value)
+    if control == "human_hue":
+        return check_amount(value)
+    raise ParameterError(f"no control {control!r}")
+
+
+def as_prepared(face, model) -> PreparedFace:
+    """A face in any of the forms the window is given (PreparedFace, FaceInput, Face, Registration)."""
+    if isinstance(face, PreparedFace):
+        return face
+    if isinstance(face, Registration):
+        return PreparedFace(FaceInput(face.source), face)
+    return prepare(face, model)
+
+
+def prepare_faces(
+    model, inputs: dict[str, FaceInput | Face], progress: Callable[[float, str], None] | None = None
+) -> dict[str, PreparedFace]:
+    """Prepare each role's input (registering own-topology meshes), with one progress over all."""
+    prepared = {}
+    for number, (role, source) in enumerate(inputs.items()):
+        share = 1.0 / len(inputs)
+
+        def staged(fraction, message, number=number, role=role, share=share):
+            if progress is not None:
+                progress((number + fraction) * share * 0.9, f"{role} face: {message}")
+
+        staged(0.0, "preparing")
+        prepared[role] = prepare(source, model, staged)
+    return prepared
+
+
+class WindowState:
+    """The window's faces, blend and controls.
+
+    Parameters
+    ----------
+    model : FaceModel
+    human, artistic : PreparedFace, FaceInput or Face
+    threshold : float
+    mode : str
+    human_hue : float
+    sources : dict of role to FaceSource, optional
+        The files the faces came from, with the landmarks used (``None``: a demo face).
+    undo_limit : int
+    """
+
+    def __init__(
+        self,
+        model,
+        human,
+        artistic,
+        threshold: float = 0.5,
+        mode: str = DEFAULT_MODE,
+        human_hue: float = 0.0,
+        *,
+        undo_limit: int = UNDO_LIMIT,
+    ):
+        self.model = model
+        self.faces: dict[str, PreparedFace] = {
+            role: as_prepared(face, model) for role, face in (("human", human), ("artistic", artistic))
+        }
+        faces = self.faces
+        self.threshold = check_threshold(threshold)
+        self.mode = check_control("mode", mode)
+        self.human_hue = check_amount(human_hue)
+        self.style = Style(model, blend_input(faces["artistic"]))
+        self.blend = self.blend_for()
+        self._done: deque[Step] = deque(maxlen=undo_limit)
+        self._undone: list[Step] = []
+        self._committed = {"threshold": self.threshold, "mode": self.mode, "human_hue": self.human_hue}
+
+    # --- the faces and the blend --------------------------------------------------------------
+
+    @property
+    def sources(self) -> dict[str, FaceSource | None]:
+        return {
+            role: None if face.path is None else FaceSource(face.path, face.input.landmarks)
+            for role, face in self.faces.items()
+        }
+
+    def blend_for(
+        self, mode: str | None = None, human_hue: float | None = None, faces=None, style=None
+    ) -> facecore.IdentityBlend:
+        """A blend of these faces (or ``faces``) in ``mode`` (seconds for an own mesh: run it off
+        the GUI thread)."""
+        faces = faces or self.faces
+        return facecore.IdentityBlend(
+            self.model,
+            faces["human"],
+            style or self.style,
+            mode=self.mode if mode is None else mode,
+            human_hue=self.human_hue if human_hue is None else human_hue,
+        )
+
+    def load(
+        self, inputs: dict[str, FaceInput | Face], settings: dict | None = None, progress=None
+    ) -> Loaded:
+        """Prepare new faces for some roles and their blend (off the GUI thread), keeping the others."""
+        settings = settings or {}
+        faces = {**self.faces, **prepare_faces(self.model, inputs, progress)}
+        if progress is not None:
+            progress(0.92, "preparing the blend")
+        style = Style(self.model, blend_input(faces["artistic"])) if "artistic" in inputs else self.style
+        mode = check_control("mode", settings.get("mode", self.mode))
+        hue = check_amount(settings.get("human_hue", self.human_hue))
+        return Loaded(faces, style, self.blend_for(mode, hue, faces, style), mode, hue)
+
+    def adopt(self, loaded: Loaded, threshold: float | None = None, *, reset_history: bool = False) -> None:
+        """Take in what ``load`` or ``blend_for`` made; a session's values also start a new history."""
+        self.faces, self.style, self.blend = loaded.faces, loaded.style, loaded.blend
+        self.mode, self.human_hue = loaded.mode, loaded.human_hue
+        if threshold is not None:
+            self.threshold = check_threshold(threshold)
+        if reset_history:
+            self._committed = {"threshold": self.threshold, "mode": self.mode, "human_hue": self.human_hue}
+            self._done.clear()
+            self._undone.clear()
+
+    # --- the controls and their history -------------------------------------------------------
+
+    def set_hue(self, amount: float) -> None:
+        self.blend.set_human_hue(amount)
+        self.human_hue = check_amount(amount)
+
+    def set_threshold(self, t: float) -> None:
+        self.threshold = check_threshold(t)
+
+    def commit(self, control: str, value) -> Step | None:
+        """Record a finished change of a control as one undo step (a whole drag is one step)."""
+        value = check_control(control, value)
+        old = self._committed[control]
+        self._committed[control] = value
+        if old == value:
+            return None
+        step = Step(control, old, value)
+        self._done.append(step)
+        self._undone.clear()
+        return step
+
+    @property
+    def history(self) -> list[Step]:
+        """The undoable steps, oldest first (at most the undo limit)."""
+        return list(self._done)
+
+    @property
+    def can_undo(self) -> bool:
+        return bool(self._done)
+
+    @property
+    def can_redo(self) -> bool:
+        return bool(self._undone)
+
+    def undo(self) -> Step | None:
+        """Take back the last step: the caller puts ``step.control`` to ``step.old``."""
+        if not self._done:
+            return None
+        step = self._done.pop()
+        self._undone.append(step)
+        self._committed[step.control] = step.old
+        return step
+
+    def redo(self) -> Step | None:
+        if not self._undone:
+            return None
+        step = self._undone.pop()
+        self._done.append(step)
+        self._committed[step.control] = step.new
+        return step
+
+    # --- what the viewports show and what is exported -----------------------------------------
+
+    def shown(self, role: str) -> Face:
+        """An input as its viewport shows it: the mesh as brought, in the canonical frame."""
+        return self.faces[role].shown
+
+    def result_vertices(self, t: float | None = None) -> np.ndarray:
+        """The result's vertices in the canonical frame every viewport shares (on the artist's
+        own mesh when it has one)."""
+        t = self.threshold if t is None else t
+        blend = self.blend
+        if blend.own_mesh is not None:
+            return blend.own_mesh.frame.to_canonical(blend.own_vertices_at(t))
+        return blend.vertices_at(t)
+
+    def result_texture(self, t: float | None = None):
+        t = self.threshold if t is None else t
+        blend = self.blend
+        return blend.own_texture_at(t) if blend.own_mesh is not None else blend.texture_at(t)
+
+    def result(self, t: float | None = None) -> Face:
+        """The result face in the canonical frame, as the result viewport shows it."""
+        result = self.blend.at(self.threshold if t is None else t)
+        if self.blend.own_mesh is None:
+            return result
+        return result.with_vertices(self.blend.own_mesh.frame.to_canonical(result.vertices))
+
+    def export(self, path) -> list[Path]:
+        """Write the result at the slider (in the artist's own units on their own mesh)."""
+        scale = export_scale(self.blend.own_mesh is not None)
+        return facecore.save_obj(self.blend.at(self.threshold), path, scale=scale)
+
+    def session(self) -> Session:
+        sources = self.sources
+        return Session(sources["human"], sources["artistic"], self.threshold, self.mode, self.human_hue)
