@@ -132,9 +132,18 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=None) -> np
 
 
 def save_png(image: np.ndarray, path: str | Path) -> Path:
-    """Write an image as PNG atomically."""
+    """Write an (H, W, 3) uint8 image as PNG atomically (the old file or the whole new one).
+
+    Raises
+    ------
+    OutputError
+        The folder is missing or not writable, the path is a folder, or the write fails.
+    """
     path = Path(path)
     facecore.meshio.check_output_path(path.with_suffix(".obj"))
-    with facecore.meshio.atomic_file(path) as stream:
-        Image.fromarray(image).save(stream, format="PNG", optimize=True)
+    try:
+        with facecore.meshio.atomic_file(path) as stream:
+            Image.fromarray(image).save(stream, format="PNG", optimize=True)
+    except OSError as error:
+        raise facecore.OutputError(f"cannot write ({error.strerror or error})", path) from None
     return path

@@ -14,7 +14,9 @@ a session reopens the same registration even if the sidecar has changed or is go
 
 from __future__ import annotations
 
+import errno
 import json
+import numbers
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,29 +112,55 @@ def _face_source(entry, role: str, folder: Path, path: Path) -> FaceSource | Non
     return FaceSource(found, _landmarks(entry.get("landmarks"), path))
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _number(data: dict, key: str, default: float, path: Path) -> float:
+    """The number at ``key``; text such as ``"0.7"`` and bools are refused, not converted."""
+    value = data.get(key, default)
+    if not _is_number(value):
+        raise SessionError(f'"{key}" must be a number, not {json.dumps(value)[:40]}', path)
+    return value
+
+
 def read_session(path: str | os.PathLike) -> Session:
     """Read a session file.
 
     Raises
     ------
     SessionError
-        Missing, not JSON, not a session, a value out of range, or a face file that is gone.
+        Missing (or a symlink loop), not JSON, nested too deeply, not a session, a value of the
+        wrong type (a number written as text, a bool) or out of range, or a face file that is gone.
     """
     path = Path(path)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise SessionError("session file not found", path) from None
-    except (OSError, UnicodeDecodeError, ValueError) as error:
+    except RecursionError:
+        raise SessionError("not a session file: its JSON is too deeply nested", path) from None
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            raise SessionError(
+                "session file is a symlink loop (too many levels of symbolic links)", path
+            ) from None
+        raise SessionError(f"cannot read the session file ({error.strerror or error})", path) from None
+    except (UnicodeDecodeError, ValueError) as error:
         raise SessionError(f"not a session file ({error})", path) from None
-    if not isinstance(data, dict) or data.get("embody_session") != FORMAT:
+    # A bool is an int to Python (true == 1): the format and the numbers refuse it by type.
+    if (
+        not isinstance(data, dict)
+        or not _is_number(data.get("embody_session"))
+        or data["embody_session"] != FORMAT
+    ):
         raise SessionError(f"not an embody session (format {FORMAT})", path)
     mode = data.get("mode", DEFAULT_MODE)
-    if mode not in MODES:
+    if not isinstance(mode, str) or mode not in MODES:
         raise SessionError(f"mode must be one of {', '.join(MODES)}, got {mode!r}", path)
     try:
-        threshold = check_threshold(data.get("threshold", 0.5))
-        hue = check_amount(data.get("human_hue", 0.0))
+        threshold = check_threshold(_number(data, "threshold", 0.5, path))
+        hue = check_amount(_number(data, "human_hue", 0.0, path))
     except EmbodyError as error:
         raise SessionError(error.problem, path) from None
     folder = path.resolve().parent

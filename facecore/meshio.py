@@ -716,15 +716,17 @@ def write_files(files: dict[Path, bytes], last: Path) -> None:
         for target in files:
             backups[target] = _backup(target)
         for target in sorted(files, key=lambda target: target == last):
+            placed.append(target)  # first: an interrupt can come after the rename, before the next line
             os.replace(temporaries[target], target)
-            placed.append(target)
     except BaseException:
         for target in reversed(placed):
             with contextlib.suppress(OSError):  # the new version then stays: never neither
                 if backups[target] is None:
                     target.unlink()
                 else:
-                    os.replace(backups.pop(target), target)
+                    os.replace(backups[target], target)
+        # Every backup goes, a restored one too: renaming a hard link onto the target it still
+        # is (the rename that failed left it there) does nothing and leaves the link.
         for temp in [*temporaries.values(), *backups.values()]:
             if temp is not None:
                 temp.unlink(missing_ok=True)

@@ -229,9 +229,12 @@ PAUSED_EXPORT = """
 import os, sys, time
 real_replace = os.replace
 
+pauses = [True]
+
 def paused(source, target):
     real_replace(source, target)
-    if str(target).endswith(".mtl"):  # the MTL is replaced, the PNG and the OBJ are not yet
+    if str(target).endswith(".mtl") and pauses:  # the MTL is replaced, the PNG and the OBJ are not yet
+        pauses.pop()
         print("paused", flush=True)
         time.sleep(60)
 
@@ -248,20 +251,9 @@ def test_sigterm_during_an_export_keeps_the_previous_one_and_leaves_no_parts(mod
 
     previous = facecore.save_obj(demo[0], tmp_path / "out.obj")
     before = {path.name: path.read_bytes() for path in previous}
+    command = ["blend", "--demo", "-t", "0.5", "--model", str(model_file), "-o", str(tmp_path / "out.obj")]
     child = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            PAUSED_EXPORT,
-            "blend",
-            "--demo",
-            "-t",
-            0.5,
-            "--model",
-            model_file,
-            "-o",
-            tmp_path / "out.obj",
-        ],
+        [sys.executable, "-c", PAUSED_EXPORT, *command],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -9,11 +9,15 @@ from conftest import diagonal
 
 import facecore
 from facecore.dataset import held_out_human
+from facecore.errors import MeshTooLargeError
+from facecore.meshio import MAX_VERTICES
 from facecore.registration import (
     LandmarkError,
     RegistrationError,
+    check_landmarks,
     read_landmarks,
     register,
+    sidecar_landmarks,
     sidecar_path,
     similarity,
     write_landmarks,
@@ -107,7 +111,7 @@ def test_sidecar_is_found_beside_the_mesh(low_poly, reference, tmp_path):
         ("{not json", "not valid JSON"),
         ('{"points": {}}', '"ibug68"'),
         ('{"ibug68": {"70": [0, 0, 0]}}', "index 0-67"),
-        ('{"ibug68": {"3": [0, "x", 0]}}', "not an index"),
+        ('{"ibug68": {"3": [0, "x", 0]}}', "three numbers"),
         ('{"ibug68": {"3": [0, NaN, 0]}}', "non-finite"),
     ],
 )
@@ -316,3 +320,66 @@ def test_fragmented_and_non_manifold_meshes_are_refused(reference):
     faces = np.vstack([box.faces, np.c_[edges, first_tips], np.c_[edges, second_tips]])
     with pytest.raises(RegistrationError, match="non-manifold"):
         register(facecore.Face(vertices, faces, name="fins.obj"), reference, landmarks={})
+
+
+def _with_key(landmarks, old, new):
+    return {(new if key == old else key): value for key, value in landmarks.items()}
+
+
+def _with_point(landmarks, index, point):
+    return {**landmarks, index: point}
+
+
+BAD_LANDMARKS = {
+    "minus one": (lambda m: _with_key(m, 67, -1), "landmark -1 must be an index 0-67"),
+    "68": (lambda m: _with_key(m, 67, 68), "landmark 68 must be an index 0-67"),
+    "bool key": (lambda m: _with_key(m, 1, True), "landmark key True is not an iBUG-68 index"),
+    "float key": (lambda m: _with_key(m, 3, 3.5), "landmark key 3.5 is not an iBUG-68 index"),
+    "word key": (lambda m: _with_key(m, 3, "nose"), "landmark key 'nose' is not an iBUG-68 index"),
+    "twice": (lambda m: {**m, "3": m[3]}, "landmark 3 is given twice"),
+    "2-vector": (lambda m: _with_point(m, 30, [1.0, 2.0]), "landmark 30 must be a point .* three numbers"),
+    "words": (lambda m: _with_point(m, 30, ["a", "b", "c"]), "landmark 30 must be a point"),
+    "none": (lambda m: _with_point(m, 30, None), "landmark 30 must be a point"),
+    "nan": (lambda m: _with_point(m, 30, [0.0, np.nan, 0.0]), "landmark 30 has a non-finite"),
+    "too few": (lambda m: {i: m[i] for i in range(5)}, "5 landmarks given; registration needs at least 8"),
+    "one point": (lambda m: {i: [1.0, 2.0, 3.0] for i in range(20)}, "all 20 landmarks are at one point"),
+    "a list": (lambda m: list(m.values()), "landmarks must be a dict .* not a list"),
+}
+
+
+@pytest.mark.parametrize("kind", BAD_LANDMARKS)
+def test_landmarks_given_to_register_are_validated(low_poly, reference, kind):
+    """Landmarks passed as a dict get the sidecar's checks, with typed errors naming the mesh,
+    instead of an IndexError, a LinAlgError, a TypeError or -1 read as landmark 67."""
+    face, _, landmarks = low_poly
+    change, message = BAD_LANDMARKS[kind]
+    with pytest.raises(LandmarkError, match=f"low.obj: {message}"):
+        register(face, reference, landmarks=change(landmarks))
+
+
+def test_landmark_keys_may_be_ints_or_their_text(low_poly):
+    _, _, landmarks = low_poly
+    as_text = check_landmarks({str(k): list(v) for k, v in landmarks.items()})
+    as_numpy = check_landmarks({np.int64(k): v for k, v in landmarks.items()})
+    assert sorted(as_text) == sorted(as_numpy) == list(range(68))
+    assert all(np.array_equal(as_text[k], landmarks[k]) for k in landmarks)
+
+
+def test_a_deeply_nested_or_looping_sidecar_is_refused_naming_it(tmp_path):
+    deep = tmp_path / "deep.landmarks.json"
+    deep.write_text('{"ibug68": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(LandmarkError, match="deep.landmarks.json: .*too deeply nested"):
+        read_landmarks(deep)
+    with pytest.raises(LandmarkError, match="deep.landmarks.json: .*too deeply nested"):
+        sidecar_landmarks(tmp_path / "deep.obj")
+    (tmp_path / "loop.landmarks.json").symlink_to(tmp_path / "loop.landmarks.json")
+    with pytest.raises(LandmarkError, match="loop.landmarks.json: .*symlink loop"):
+        sidecar_landmarks(tmp_path / "loop.obj")
+
+
+def test_a_mesh_over_the_size_limit_is_refused_before_registering(reference):
+    """A Face made in memory meets the same limit as a file (the real one, cheaply: nothing is fitted)."""
+    vertices = np.random.default_rng(0).normal(size=(MAX_VERTICES + 1, 3))
+    faces = np.arange(300).reshape(-1, 3)
+    with pytest.raises(MeshTooLargeError, match="big.obj: has 500,001 vertices.*decimate"):
+        register(facecore.Face(vertices, faces, name="big.obj"), reference, landmarks={})
