@@ -325,7 +325,7 @@ def test_an_own_topology_face_registers_in_the_background(window, qtbot):
     assert len(window.result_view.mesh.points) == len(
         window.state.faces["artistic"].registration.source.vertices
     )
-    assert window.sources["artistic"].landmarks is not None
+    assert window.state.sources["artistic"].landmarks is not None
 
 
 def test_cancelling_a_registration_keeps_what_was_loaded(window, qtbot):
