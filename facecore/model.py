@@ -1,21 +1,36 @@
 """The face model: dataset, average face, geometry spaces and the factored reconstruction system.
 
-Built once (seconds) and cached in the per-user cache folder as an ``.npz`` without pickle,
-keyed by a hash of everything it is built from; a stale or corrupt cache file is rebuilt.
+Built once (about 90 s for the default 400 faces) and cached in the per-user cache folder as an
+uncompressed ``.npz`` without pickle, keyed by a hash of everything it is built from. A stale or
+corrupt cache file is rebuilt, with a ``CacheWarning``; an unwritable cache folder is warned
+about before the build, naming the folder and ``EMBODY_CACHE_DIR``; saving a model into the cache
+removes the files it supersedes.
+
+The model is built at the precision it is stored in (``STORAGE``), so a model just built and the
+same model read back are equal to the bit: the bases in float16, the means in float32
+(docs/benchmarks.md has the file's contents and the accuracy this costs).
 """
 
 from __future__ import annotations
 
-import contextlib
+import dataclasses
 import hashlib
+import io
 import json
+import mmap
 import os
+import re
+import struct
+import tempfile
 import time
+import warnings
 import zipfile
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 import platformdirs
 import scipy.sparse as sp
@@ -23,7 +38,7 @@ import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
 from .dataset import DATASET_SEED, folder_faces, sample_humans
-from .errors import ModelError
+from .errors import CacheWarning, ModelError
 from .gradients import GeometryFeatures, RestFrames, vertex_face_incidence
 from .meshio import atomic_file
 from .reference import Reference, load_reference
@@ -33,7 +48,7 @@ from .spaces import PCASpace, fit_pca
 from .texture import TextureSpace, fit_texture_space, split_texture
 from .uvlayout import TexelMap
 
-MODEL_FORMAT = 2
+MODEL_FORMAT = 3
 TEXTURE_RESOLUTION = 256
 DEFAULT_FACES = 400
 N_COMPONENTS = 99
@@ -41,6 +56,14 @@ GEOMETRY_SPACES = ("logR", "S")
 SPACE_WIDTH = {"logR": 3, "S": 6}
 TURNED_OVER_ANGLE = np.pi / 2
 """A triangle whose rotation from the average face exceeds this has turned over (see ``repair``)."""
+
+STORAGE = {"basis": np.float16, "mean": np.float32, "images": np.float16}
+"""The dtype each kind of array is stored in (and rounded to at build): the PCA bases of the
+geometry and the texture images in half precision, the geometry means in single. Measured
+against the single-precision model: vertices within 4e-5 cm, texels within one level of 255 at
+1 texel in 10⁴ (docs/benchmarks.md)."""
+CACHE_NAME = re.compile(r"^model-v(\d+)-([0-9a-f]{20})\.npz$")
+"""The names of cache files (``cache_path``): the format version and the key's first 20 digits."""
 
 Progress = Callable[[float, str], None]
 
@@ -150,7 +173,7 @@ class FaceModel:
         """Bytes held by the texture space (0 without one)."""
         if self.texture is None:
             return 0
-        return self.texture.projectors.nbytes + self.texture.images.nbytes + self.texture.average.nbytes
+        return self.texture.images.nbytes + self.texture.average.nbytes
 
 
 WEIGHTINGS = ("area", "uniform")
@@ -281,13 +304,54 @@ def build_model(
     if tones is not None:
         progress(0.88, "PCA of the texture space")
         texture, _, _ = fit_texture_space(tones, work_map, components)
+        texture = dataclasses.replace(texture, images=_stored(texture.images, "images"))
+    spaces = {
+        name: dataclasses.replace(
+            space, basis=_stored(space.basis, "basis"), mean=_stored(space.mean, "mean")
+        )
+        for name, space in spaces.items()
+    }
     progress(1.0, "model built")
     return FaceModel(**{**provisional.__dict__, "spaces": spaces, "texture": texture})
 
 
+def _stored(array: np.ndarray, kind: str) -> np.ndarray:
+    """``array`` rounded to its storage dtype (``STORAGE``), in its own dtype."""
+    return array.astype(STORAGE[kind]).astype(array.dtype)
+
+
+@numba.njit(cache=True, parallel=True)
+def _widen_half(bits, scale, out):
+    # Exactly float16 → float32 from the bit fields: an integer significand (with the implicit
+    # bit for normal numbers) times a power of two from a 32-entry table, no subnormal float
+    # arithmetic; numpy's cast takes 1.6 times as long.
+    block = 1 << 16
+    for start in numba.prange((bits.shape[0] + block - 1) // block):
+        for i in range(start * block, min(bits.shape[0], (start + 1) * block)):
+            word = np.int32(bits[i])
+            exponent = (word >> 10) & 31
+            significand = (word & 1023) + (1024 if exponent > 0 else 0)
+            magnitude = np.float32(significand) * scale[exponent]
+            out[i] = -magnitude if word & 0x8000 else magnitude
+    return out
+
+
+_HALF_SCALE = np.array([2.0**-24] + [2.0 ** (e - 25) for e in range(1, 31)] + [np.inf], np.float32)
+
+
+def widen_half(array: np.ndarray) -> np.ndarray:
+    """A float16 array as float32 (exactly; infinities and NaNs become infinities)."""
+    flat = np.ascontiguousarray(array).reshape(-1).view(np.uint16)
+    return _widen_half(flat, _HALF_SCALE, np.empty(flat.shape, np.float32)).reshape(array.shape)
+
+
 def default_cache_dir() -> Path:
-    """The per-user cache folder (``EMBODY_CACHE_DIR`` overrides it)."""
-    return Path(os.environ.get("EMBODY_CACHE_DIR") or platformdirs.user_cache_dir("embody"))
+    """The per-user cache folder, or ``EMBODY_CACHE_DIR`` when it is set and not empty (``~`` expanded,
+    a relative path taken from the working folder)."""
+    override = os.environ.get("EMBODY_CACHE_DIR")
+    if override:
+        return Path(override).expanduser().absolute()
+    return Path(platformdirs.user_cache_dir("embody"))
 
 
 def cache_path(key: str, folder: Path | None = None) -> Path:
@@ -300,7 +364,13 @@ def default_model_path(n_faces: int = DEFAULT_FACES) -> Path:
 
 
 def save_model(model: FaceModel, path: str | Path) -> Path:
-    """Write a model to an ``.npz`` (no pickle), atomically."""
+    """Write a model to an uncompressed ``.npz`` (no pickle), atomically.
+
+    Bases and texture images are written in their storage dtypes (``STORAGE``), which a model from
+    :func:`build_model` holds exactly; the inner-product weights once per triangle.
+    Uncompressed because the load is the cost that counts: deflate saved 8 % and made reading
+    four times slower (docs/benchmarks.md).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {
@@ -318,22 +388,61 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
                 "tex.resolution": np.array(model.texture.resolution),
                 "tex.average": model.texture.average,
                 "tex.eigenvalues": model.texture.eigenvalues,
-                "tex.projectors": model.texture.projectors,
-                "tex.images": model.texture.images,
+                "tex.images": model.texture.images.astype(STORAGE["images"]),
             }
         )
     for name, space in model.spaces.items():
+        width = SPACE_WIDTH[name]
+        per_triangle = space.weights[::width]
+        if not np.array_equal(np.repeat(per_triangle, width), space.weights):
+            raise ModelError(f"the {name} space's weights are not one per triangle", path)
         arrays.update(
             {
-                f"{name}.mean": space.mean,
-                f"{name}.basis": space.basis,
+                f"{name}.mean": space.mean.astype(STORAGE["mean"]),
+                f"{name}.basis": space.basis.astype(STORAGE["basis"]),
                 f"{name}.eigenvalues": space.eigenvalues,
-                f"{name}.weights": space.weights,
+                f"{name}.weights": per_triangle,
             }
         )
     with atomic_file(path) as stream:
         np.savez(stream, **arrays)
     return path
+
+
+def _mapped_arrays(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of an uncompressed ``.npz``, each checked against its CRC-32, as read-only
+    views of the file mapped into memory (the float16 ones are widened from there).
+
+    ``np.load`` copies every member out of the zip in 256 kB reads; mapping it spares that copy
+    of 60 MB and its fresh pages, a fifth of the load (docs/benchmarks.md).
+    """
+    arrays = {}
+    with open(path, "rb") as stream, zipfile.ZipFile(stream) as archive:
+        mapped = mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
+        for info in archive.infolist():
+            if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
+                raise ValueError(f"{info.filename} is not a stored array")
+            name_length, extra_length = struct.unpack_from("<HH", mapped, info.header_offset + 26)
+            start = info.header_offset + 30 + name_length + extra_length
+            member = memoryview(mapped)[start : start + info.file_size]
+            if len(member) != info.file_size or zlib.crc32(member) != info.CRC:
+                raise ValueError(f"{info.filename} fails its CRC-32")
+            header = io.BytesIO(member[: min(len(member), 4096)])
+            version = np.lib.format.read_magic(header)
+            read_header = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            shape, fortran, dtype = read_header(header)
+            if dtype.hasobject or fortran:
+                raise ValueError(f"{info.filename} is not a plain C-ordered array")
+            count = int(np.prod(shape))
+            array = np.frombuffer(member, dtype, count=count, offset=header.tell()).reshape(shape)
+            # Views of the mapping are kept only for what is widened at once; the file is unmapped
+            # when the last of them goes.
+            arrays[info.filename[: -len(".npy")]] = array if dtype == np.float16 else array.copy()
+    return arrays
 
 
 def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
@@ -348,11 +457,10 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
     path = Path(path)
     reference = load_reference()
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
+        arrays = _mapped_arrays(path)
     except FileNotFoundError:
         raise ModelError("model file not found", path) from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as error:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, struct.error) as error:
         raise ModelError(f"model file is corrupt ({error})", path) from None
     try:
         if int(arrays["format"]) != MODEL_FORMAT:
@@ -361,26 +469,25 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
             raise ModelError("model was built from other reference data", path)
         if expected_key is not None and str(arrays["key"]) != expected_key:
             raise ModelError("model was built from other inputs (stale)", path)
-        spaces = {
-            name: PCASpace(
-                mean=arrays[f"{name}.mean"],
-                basis=arrays[f"{name}.basis"],
-                eigenvalues=arrays[f"{name}.eigenvalues"],
-                weights=arrays[f"{name}.weights"],
-            )
-            for name in GEOMETRY_SPACES
-        }
+        stored = {name: arrays[f"{name}.basis"] for name in GEOMETRY_SPACES}
+        means = {name: arrays[f"{name}.mean"] for name in GEOMETRY_SPACES}
+        weights = {name: arrays[f"{name}.weights"] for name in GEOMETRY_SPACES}
+        eigenvalues = {name: arrays[f"{name}.eigenvalues"] for name in GEOMETRY_SPACES}
         average = arrays["average"]
         turned_over = str(arrays["turned_over"])
     except KeyError as error:
         raise ModelError(f"model file lacks {error}", path) from None
-    width = {"logR": 3 * reference.n_faces, "S": 6 * reference.n_faces}
-    for name, space in spaces.items():
+    for name in GEOMETRY_SPACES:
         # Damaged bytes fail the zip's CRC-32 on reading; what is checked here is that the
-        # arrays are what this version builds.
-        if space.mean.shape != (width[name],) or space.basis.shape[1] != width[name]:
+        # arrays are what this version writes.
+        width = SPACE_WIDTH[name] * reference.n_faces
+        if means[name].shape != (width,) or stored[name].ndim != 2 or stored[name].shape[1] != width:
             raise ModelError(f"model's {name} space has the wrong shape", path)
-        if space.basis.dtype != np.float32 or not np.isfinite(space.eigenvalues).all():
+        if weights[name].shape != (reference.n_faces,):
+            raise ModelError(f"model's {name} weights have the wrong shape", path)
+        if stored[name].dtype != STORAGE["basis"] or means[name].dtype != STORAGE["mean"]:
+            raise ModelError(f"model's {name} space is stored in the wrong precision", path)
+        if not np.isfinite(eigenvalues[name]).all():
             raise ModelError(f"model's {name} space is invalid", path)
     if average.shape != reference.vertices.shape or not np.isfinite(average).all():
         raise ModelError("model's average face is invalid", path)
@@ -389,16 +496,25 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
     texture = None
     if "tex.images" in arrays:
         work_map = TexelMap.of(reference.uv, reference.faces, int(arrays["tex.resolution"]))
+        images = arrays["tex.images"]
+        expected = (len(arrays["tex.eigenvalues"]), 2, work_map.count)
+        if images.shape != expected or images.dtype != STORAGE["images"]:
+            raise ModelError("model's texture space has the wrong shape or precision", path)
         texture = TextureSpace(
             work_map=work_map,
             average=arrays["tex.average"],
             eigenvalues=arrays["tex.eigenvalues"],
-            projectors=arrays["tex.projectors"],
-            images=arrays["tex.images"],
+            images=widen_half(images),
         )
-        expected = (len(texture.eigenvalues), 2, work_map.count)
-        if texture.images.shape != expected or texture.projectors.shape != expected:
-            raise ModelError("model's texture space has the wrong shape", path)
+    spaces = {
+        name: PCASpace(
+            mean=means[name].astype(np.float64),
+            basis=widen_half(stored[name]),
+            eigenvalues=eigenvalues[name],
+            weights=np.repeat(weights[name], SPACE_WIDTH[name]),
+        )
+        for name in GEOMETRY_SPACES
+    }
     return _assemble(
         reference,
         average,
@@ -408,6 +524,57 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
         str(arrays["key"]),
         turned_over,
         texture,
+    )
+
+
+def remove_superseded(kept: Path) -> list[Path]:
+    """Remove the cache files that ``kept`` supersedes in its folder; the paths removed.
+
+    Superseded: of another format version or of other inputs, and not newer than ``kept`` (a
+    file another process saved since is its to keep). Only names of the cache's own pattern
+    (``CACHE_NAME``) are touched, and only complete files: a model is written under a temporary
+    name and renamed into place (``atomic_file``), so a file still being written does not have
+    such a name yet. A file that cannot be removed (open elsewhere on Windows) is left.
+    """
+    try:
+        newest = kept.stat().st_mtime
+        entries = list(os.scandir(kept.parent))
+    except OSError:
+        return []
+    removed = []
+    for entry in entries:
+        if entry.name == kept.name or CACHE_NAME.match(entry.name) is None:
+            continue
+        try:
+            if not entry.is_file(follow_symlinks=False) or entry.stat().st_mtime > newest:
+                continue
+            os.unlink(entry.path)
+        except OSError:
+            continue
+        removed.append(Path(entry.path))
+    return removed
+
+
+def _unwritable(folder: Path) -> OSError | None:
+    """Why a model cannot be cached in ``folder`` (None if it can): made if absent, then written to."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        return error
+    return None
+
+
+def _warn_unwritable(folder: Path, error: OSError) -> None:
+    source = " (EMBODY_CACHE_DIR)" if os.environ.get("EMBODY_CACHE_DIR") else ""
+    warnings.warn(
+        CacheWarning(
+            f"the model cache folder {folder}{source} cannot be written ({error.strerror or error}): "
+            "the face model is built now and again at every start; set EMBODY_CACHE_DIR to a "
+            "writable folder to keep it"
+        ),
+        stacklevel=3,
     )
 
 
@@ -428,12 +595,20 @@ def load_model(
     n_faces, faces_dir
         What the cached model is built from when ``path`` is not given.
     progress : callable(fraction, message), optional
-        Told about a build.
+        Told about a build, and why it happens when a cache file was unusable.
     rebuild : bool
         Build even if a valid cache file exists.
+
+    Warns
+    -----
+    CacheWarning
+        The cache file was unusable (corrupt, or written by another version from the same inputs)
+        and is rebuilt; or the cache folder cannot be written, so the model is built at every
+        start (warned before the build).
     """
     if path is not None:
         return read_model(path)
+    progress = progress or _no_progress
     reference = load_reference()
     if faces_dir is None:
         key = _inputs_key(reference, n_faces, DATASET_SEED, None)
@@ -444,12 +619,24 @@ def load_model(
     if target.exists() and not rebuild:
         try:
             return read_model(target, expected_key=key)
-        except ModelError:
-            pass
+        except ModelError as error:
+            warnings.warn(
+                CacheWarning(f"the cached face model is unusable, so it is built again: {error}"),
+                stacklevel=2,
+            )
+            progress(0.0, f"rebuilding: the cached model was unusable ({error.problem})")
+    unwritable = _unwritable(target.parent)
+    if unwritable is not None:
+        _warn_unwritable(target.parent, unwritable)
     with threadpool_limits(limits=int(os.environ.get("EMBODY_BUILD_THREADS", os.cpu_count() or 1))):
         started = time.perf_counter()
         model = build_model(n_faces, faces_dir=faces_dir, progress=progress)
         object.__setattr__(model, "build_seconds", time.perf_counter() - started)
-    with contextlib.suppress(OSError):  # An unwritable cache folder costs a rebuild next time.
-        save_model(model, target)
+    if unwritable is None:
+        try:
+            save_model(model, target)
+        except OSError as error:  # the folder was writable a minute ago: full, or changed since
+            _warn_unwritable(target.parent, error)
+        else:
+            remove_superseded(target)
     return model

@@ -33,6 +33,9 @@ _PARALLEL_KERNELS = threading.Lock()
 
 FLAT_SKIN = np.array([222, 184, 160], np.uint8)
 """The flat default colour of a face without a texture."""
+POISSON_REGULARISATION = 1e-9
+"""ε of the Poisson system DᵀD + εI: small enough to leave the solution's gradients alone, it
+fixes the constant of each UV island (to the island's mean of zero for a change)."""
 
 
 @numba.njit(cache=True)
@@ -108,17 +111,25 @@ def blend_hue(artistic: np.ndarray, human: np.ndarray, amount: float) -> np.ndar
     return np.mod(artistic + amount**2 * difference, 1.0).astype(np.float32)
 
 
-
 class GradientDomain:
     """Image gradients over the masked texels of a working-resolution layout, and their inverse.
 
     The features of a channel are its forward differences along x and y wherever both texels
     are inside the mask. ``integrate`` solves the Poisson problem min ‖D f − g‖² (Neumann
-    boundary, with a vanishing 1e-9 ‖f‖² term fixing each island's constant), prefactored once.
+    boundary, with a vanishing ε ‖f‖² term fixing each island's constant), factored on first use.
 
     Parameters
     ----------
     texel_map : TexelMap
+
+    Attributes
+    ----------
+    edges : (E, 2) int64
+        The two masked texels (indices into the map's texels) of each difference.
+    difference : (E, M) sparse
+        D.
+    normal : (M, M) sparse
+        DᵀD + εI, the Poisson system.
     """
 
     def __init__(self, texel_map: TexelMap):
@@ -136,9 +147,15 @@ class GradientDomain:
         rows = np.repeat(np.arange(count), 2)
         values = np.tile([-1.0, 1.0], count)
         self.difference = sp.csr_matrix((values, (rows, self.edges.ravel())), shape=(count, texel_map.count))
-        normal = (self.difference.T @ self.difference + 1e-9 * sp.identity(texel_map.count)).tocsc()
-        self._factor = CholeskyFactor(normal)
+        self.normal = (
+            self.difference.T @ self.difference + POISSON_REGULARISATION * sp.identity(texel_map.count)
+        ).tocsr()
         self._transpose = self.difference.T.tocsr()
+
+    @functools.cached_property
+    def _factor(self) -> CholeskyFactor:
+        # Only integration needs it (about a second at 256²); projecting needs ``normal`` alone.
+        return CholeskyFactor(self.normal.tocsc())
 
     @property
     def n_edges(self) -> int:
@@ -154,7 +171,6 @@ class GradientDomain:
             self._transpose @ np.asarray(gradients, np.float64).reshape(self.n_edges, -1)
         )
         return self._factor.solve(rhs)
-
 
 
 @numba.njit(cache=True, fastmath=True, parallel=True)
@@ -182,7 +198,6 @@ def _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac,
     return out
 
 
-
 def synthesise_rgb(saturation, value, delta_s, delta_v, coefficients, out):
     """Fixed-hue synthesis at full resolution.
 
@@ -206,7 +221,6 @@ def synthesise_rgb(saturation, value, delta_s, delta_v, coefficients, out):
     lo, hi, frac = bilinear_taps(saturation.shape[0], delta_s.shape[0])
     with _PARALLEL_KERNELS:
         return _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out)
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -248,17 +262,14 @@ class TextureSpace:
     average : (2, M) float32
         Per-texel mean S and V of the dataset (working resolution).
     eigenvalues : (K,) float64
-    projectors : (K, 2, M) float32
-        Dᵀφ_i per channel: a coefficient is V_i = Σ_channels projector · (tone − average),
-        equal to φ_iᵀ(∇tone − ∇average) because the dataset's mean gradient is ∇average.
     images : (K, 2, M) float32
-        (DᵀD)⁻¹Dᵀφ_i: component i integrated to S and V texel values (the Poisson solve, once).
+        (DᵀD + εI)⁻¹Dᵀφ_i: component i integrated to S and V texel values (the Poisson solve,
+        once), φ_i being the component in the gradient domain.
     """
 
     work_map: TexelMap
     average: np.ndarray
     eigenvalues: np.ndarray
-    projectors: np.ndarray
     images: np.ndarray
 
     @property
@@ -274,13 +285,20 @@ class TextureSpace:
         return split_texture(texture, self.work_map)
 
     def project(self, tone: np.ndarray) -> np.ndarray:
-        """Coefficients (K,) of a face's working-resolution tone (2, M)."""
-        centred = (np.asarray(tone, np.float64) - self.average).astype(np.float32)
-        return dot_rows(self.projectors.reshape(self.n_components, -1), centred.astype(np.float64).ravel())
+        """Coefficients (K,) float64 of a face's working-resolution tone (2, M).
+
+        V_i = φ_iᵀ D (tone − average), which is imagesᵢᵀ (DᵀD + εI)(tone − average) since the
+        images are (DᵀD + εI)⁻¹Dᵀφ_i (the dataset's mean gradient is D average, so no mean is
+        subtracted in the gradient domain). Through the images, the projectors Dᵀφ_i need not be
+        kept: half the texture space's bytes, for one sparse product per projection (about 5 ms).
+        """
+        centred = np.asarray(tone, np.float64) - self.average
+        weighted = np.ascontiguousarray((self.domain.normal @ centred.T).T)
+        return dot_rows(self.images.reshape(self.n_components, -1), weighted.ravel())
 
     @functools.cached_property
     def domain(self) -> GradientDomain:
-        """The Poisson solver of the working layout (factored on first use, about a second)."""
+        """The gradients of the working layout (its Poisson solve factored on first use, about a second)."""
         return GradientDomain(self.work_map)
 
     def integrate(self, tone_difference: np.ndarray) -> np.ndarray:
@@ -321,17 +339,14 @@ def fit_texture_space(tones: np.ndarray, work_map: TexelMap, n_components: int):
     edges = domain.n_edges
     basis = gradient_space.basis.astype(np.float64)
     per_channel = [basis[:, channel * edges : (channel + 1) * edges] for channel in (0, 1)]
-    projectors = np.stack([(domain.difference.T @ part.T).T for part in per_channel], axis=1)
     images = np.stack([domain.integrate(part.T).T for part in per_channel], axis=1)
     space = TextureSpace(
         work_map=work_map,
         average=average.astype(np.float32),
         eigenvalues=gradient_space.eigenvalues,
-        projectors=projectors.astype(np.float32),
         images=images.astype(np.float32),
     )
     return space, gradient_space, domain
-
 
 
 @numba.njit(cache=True, fastmath=True, parallel=True)

@@ -15,6 +15,7 @@ import numpy as np
 
 TEXTURE_SIZE = 1024
 
+
 @numba.njit(cache=True)
 def _rasterise(pixel_uv, faces, size, triangle, bary):
     for t in range(faces.shape[0]):

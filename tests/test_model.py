@@ -1,18 +1,27 @@
+import os
+import time
+import warnings
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import diagonal
 
 import facecore
+import facecore.model
 from facecore.dataset import DATASET_SEED, HELD_OUT_SEED_BASE, held_out_human, sample_humans
-from facecore.errors import DatasetError, ModelError
+from facecore.errors import CacheWarning, DatasetError, ModelError
 from facecore.meshio import save_obj
 from facecore.model import (
+    MODEL_FORMAT,
     cache_path,
+    default_cache_dir,
     default_model_path,
     load_model,
     read_model,
     save_model,
     triangle_laplacian,
+    widen_half,
 )
 
 
@@ -161,3 +170,96 @@ def test_build_from_a_folder_of_textured_meshes(reference, tmp_path):
     model = facecore.build_model(faces_dir=tmp_path)
     assert model.texture is not None and model.texture.n_components == 5
     assert np.isfinite(model.texture.images).all()
+
+
+def test_model_file_is_within_its_size_bound(model, model_file):
+    # The test model has the default's dimensions: 99 components in every space, a 256² texture.
+    assert model.spaces["S"].n_components == 99 and model.texture.resolution == 256
+    assert model_file.stat().st_size <= 60e6
+
+
+def test_half_precision_widens_exactly():
+    half = np.arange(2**16, dtype=np.uint16).view(np.float16)
+    finite = np.isfinite(half)
+    widened = widen_half(half.reshape(256, 256)).ravel()
+    assert widened.dtype == np.float32
+    assert np.array_equal(widened[finite], half[finite].astype(np.float32))
+    assert np.array_equal(np.signbit(widened[finite]), np.signbit(half[finite]))
+    assert np.isinf(widened[~finite]).all()
+
+
+def test_a_built_model_is_already_at_its_stored_precision(model):
+    for space in model.spaces.values():
+        assert np.array_equal(space.basis.astype(np.float16).astype(np.float32), space.basis)
+        assert np.array_equal(space.mean.astype(np.float32).astype(np.float64), space.mean)
+    assert np.array_equal(model.texture.images.astype(np.float16).astype(np.float32), model.texture.images)
+
+
+@pytest.fixture
+def cache_folder(model, tmp_path, monkeypatch):
+    """An empty cache folder whose builds return the session's model at once."""
+    monkeypatch.setenv("EMBODY_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(facecore.model, "build_model", lambda *args, **kwargs: model)
+    return tmp_path
+
+
+def test_an_unusable_cache_file_is_rebuilt_with_a_warning(model, cache_folder):
+    target = cache_path(model.key)
+    target.write_bytes(b"not a zip file at all")
+    messages = []
+    with pytest.warns(CacheWarning, match="unusable") as record:
+        load_model(n_faces=model.n_faces, progress=lambda fraction, message: messages.append(message))
+    assert len(record) == 1 and str(target) in str(record[0].message)
+    assert "unusable" in messages[0]
+    assert read_model(target, expected_key=model.key).n_faces == model.n_faces
+
+
+def test_saving_into_the_cache_removes_the_files_it_supersedes(model, cache_folder):
+    superseded = [
+        cache_folder / "model-v2-41ff82783a9e24bc1b14.npz",
+        cache_folder / f"model-v{MODEL_FORMAT}-{'0' * 20}.npz",
+    ]
+    others = [
+        cache_folder / "notes.txt",
+        cache_folder / f"model-v{MODEL_FORMAT}-unfinished.npz.part",
+        cache_folder / f"model-v{MODEL_FORMAT}.npz",
+    ]
+    newer = cache_folder / f"model-v{MODEL_FORMAT}-{'1' * 20}.npz"  # saved by another process after this one
+    for path in superseded + others + [newer]:
+        path.write_bytes(b"x")
+    for path in superseded + others:
+        os.utime(path, (time.time() - 3600,) * 2)
+    os.utime(newer, (time.time() + 3600,) * 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CacheWarning)
+        load_model(n_faces=model.n_faces)
+    assert cache_path(model.key).exists()
+    assert not any(path.exists() for path in superseded)
+    assert all(path.exists() for path in others + [newer])
+
+
+def test_an_unwritable_cache_folder_is_warned_about_once_before_the_build(model, tmp_path, monkeypatch):
+    blocker = tmp_path / "a file"
+    blocker.write_text("")
+    folder = blocker / "cache"  # cannot be made (tests run as root, whom permissions do not stop)
+    monkeypatch.setenv("EMBODY_CACHE_DIR", str(folder))
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        warned_before_build = []
+        monkeypatch.setattr(
+            facecore.model,
+            "build_model",
+            lambda *args, **kwargs: warned_before_build.append(len(record)) or model,
+        )
+        assert load_model(n_faces=model.n_faces) is model
+    assert warned_before_build == [1] and len(record) == 1
+    assert record[0].category is CacheWarning
+    text = str(record[0].message)
+    assert str(folder) in text and "EMBODY_CACHE_DIR" in text and "every start" in text
+
+
+def test_cache_folder_from_the_environment_is_expanded(monkeypatch):
+    monkeypatch.setenv("EMBODY_CACHE_DIR", "~/embody-cache")
+    assert default_cache_dir() == Path.home() / "embody-cache"
+    monkeypatch.setenv("EMBODY_CACHE_DIR", "")
+    assert default_cache_dir() != Path.cwd()

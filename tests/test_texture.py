@@ -118,7 +118,7 @@ def test_dataset_textures_have_real_variety(model):
     share = eigenvalues[:10].sum() / eigenvalues.sum()
     print(f"first 10 texture components carry {100 * share:.1f} % of the variance")
     assert share < 0.95
-    assert np.isfinite(model.texture.images).all() and np.isfinite(model.texture.projectors).all()
+    assert np.isfinite(model.texture.images).all()
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from facecore.dataset import DATASET_SEED, HELD_OUT_SEED_BASE, held_out_human, sample_humans
+from facecore.model import STORAGE
 from facecore.reference import load_reference
 from facecore.skin import dataset_tones, skin_texture, texture_seed
 from facecore.texture import fit_texture_space
@@ -50,7 +51,7 @@ def main(n_faces, resolutions):
             work_errors.append(np.abs(value - split.tone[1]).mean() * 255)
             full = upsample(space.tone_image(value[None])[0])
             full_errors.append(np.abs(full - split.value)[layout.mask].mean() * 255)
-        size_mb = (space.images.nbytes + space.projectors.nbytes) / 1e6
+        size_mb = space.images.size * np.dtype(STORAGE["images"]).itemsize / 1e6  # as the cache stores it
         share = float(space.eigenvalues[:10].sum() / space.eigenvalues.sum())
         result = dict(
             faces=n_faces,
