@@ -220,7 +220,8 @@ def check_reference_geometry(vertices: np.ndarray, path=None) -> None:
     spread = float(np.sqrt((centred**2).sum(axis=1).mean()))
     if spread <= 1e-13:  # identical vertices leave rounding noise of about 1e-16 after the mean
         raise GeometryError(f"all {len(vertices)} vertices are at one point; the face is degenerate", path)
-    axes = np.linalg.svd(centred / spread, compute_uv=False)
+    # Extents along the principal axes, largest first: square roots of the covariance's eigenvalues.
+    axes = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred), 0.0))[::-1]
     if axes[1] < MIN_THICKNESS * axes[0]:
         raise GeometryError("its vertices lie on a line; the face is degenerate", path)
     if axes[2] < MIN_THICKNESS * axes[0]:
@@ -237,12 +238,19 @@ def check_reference_geometry(vertices: np.ndarray, path=None) -> None:
             "is accepted)",
             path,
         )
-    corners = (centred / spread)[load_reference().faces]
-    areas = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    collapsed = int((areas <= 1e-12).sum())
-    if collapsed > MAX_COLLAPSED_SHARE * len(areas):
+    # Squared double areas, written out: np.cross over the 18,460 triangles takes three times as long.
+    faces = load_reference().faces
+    first = centred[faces[:, 0]]
+    e1, e2 = centred[faces[:, 1]] - first, centred[faces[:, 2]] - first
+    squared = (
+        (e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]) ** 2
+        + (e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]) ** 2
+        + (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) ** 2
+    )
+    collapsed = int((squared <= (1e-12 * spread**2) ** 2).sum())
+    if collapsed > MAX_COLLAPSED_SHARE * len(faces):
         raise GeometryError(
-            f"{collapsed} of its {len(areas)} triangles have no area; the face is degenerate", path
+            f"{collapsed} of its {len(faces)} triangles have no area; the face is degenerate", path
         )
 
 

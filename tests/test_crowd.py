@@ -376,3 +376,20 @@ def test_a_worker_that_dies_ends_the_crowd_with_an_error_and_nothing_left(
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
+
+
+def test_a_killed_crowds_staging_folder_is_swept_by_the_next_crowd(model, cartoon_style, tmp_path):
+    """A crowd killed with SIGKILL cannot remove its staging folder; the next crowd into the same
+    folder does, once its process is gone and the folder untouched for STALE_SECONDS."""
+    from facecore import meshio
+
+    finished = subprocess.Popen(["true"])
+    finished.wait()
+    out = tmp_path / "crowd"
+    staging = out / f".embody-{finished.pid}-x1y2z3.part"
+    staging.mkdir(parents=True)
+    (staging / "human-000.obj").write_bytes(b"a character of the killed crowd")
+    old = staging.stat().st_mtime - 2 * meshio.STALE_SECONDS
+    os.utime(staging, (old, old))
+    result = make_crowd(model, cartoon_style, 2, T, out, workers=1)
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in result.files)

@@ -28,6 +28,13 @@ def test_a_session_reads_back_as_written(demo, tmp_path):
     assert (again.threshold, again.mode, again.human_hue) == (0.7, "ie", 0.25)
 
 
+def test_a_session_name_of_any_legal_length_is_written(tmp_path):
+    """The temporary file beside it has a short name, so a 255-byte session name works."""
+    path = tmp_path / ("s" * (255 - len(".embody.json")) + ".embody.json")
+    assert read_session(write_session(Session(None, None, 0.5, "ie", 0.0), path)).mode == "ie"
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
 def test_deeply_nested_json_is_refused_naming_the_file(tmp_path):
     """json raises RecursionError on it, which named no file."""
     path = tmp_path / "deep.embody.json"
