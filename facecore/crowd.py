@@ -37,15 +37,13 @@ from .meshio import (
     MESH_SUFFIXES,
     Face,
     atomic_file,
-    load_face,
     png_bytes,
     save_obj,
     sweep_stale_parts,
     temporary_folder,
 )
 from .model import FaceModel
-from .reference import is_reference_topology
-from .registration import register
+from .prepare import prepare_file
 from .skin import skin_colours, texture_seed
 from .style import as_style
 from .uvlayout import TEXTURE_SIZE, downsample, pad_outside
@@ -338,10 +336,7 @@ def _make_one(position: int):
         face = style.sampled_character(human, work.t)
     else:
         if isinstance(human, Path):
-            loaded = load_face(human)
-            if not is_reference_topology(loaded.vertices, loaded.faces):
-                loaded = register(loaded, style.model, path=human)
-            human = loaded
+            human = prepare_file(human, style.model)
         face = style.character(human, work.t)
     written = save_obj(
         face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level, scale=work.scale
