@@ -29,8 +29,10 @@ from .errors import (
 from .frames import Frame
 from .meshio import Face, load_face, save_obj
 from .model import FaceModel, build_model, load_model, save_model
+from .prepare import FaceInput, PreparedFace, prepare, prepare_file, read_input
 from .reference import Reference, load_reference
 from .registration import LandmarkError, Registration, RegistrationError, read_landmarks, register
+from .style import Style
 
 __all__ = [
     "DEFAULT_MODE",
@@ -38,6 +40,7 @@ __all__ = [
     "DatasetError",
     "EmbodyError",
     "Face",
+    "FaceInput",
     "FaceModel",
     "Frame",
     "IdentityBlend",
@@ -48,16 +51,21 @@ __all__ = [
     "NonFiniteError",
     "OutputError",
     "ParameterError",
+    "PreparedFace",
     "Reference",
     "Registration",
     "RegistrationError",
     "Selection",
+    "Style",
     "TopologyError",
     "build_model",
     "demo_faces",
     "load_face",
     "load_model",
     "load_reference",
+    "prepare",
+    "prepare_file",
+    "read_input",
     "read_landmarks",
     "register",
     "save_model",

@@ -44,11 +44,11 @@ def styles(model) -> dict:
     with importlib.resources.as_file(demo_mesh_path("goblin")) as path:
         looks = {
             "demo cartoon": cartoon.vertices,
-            "goblin mesh": facecore.register(facecore.load_face(path), model, path=path).face.vertices,
+            "goblin mesh": facecore.prepare_file(path, model).face.vertices,
         }
     for name in TUNING_HEADS:
         path = next(p for p in (HEADS / name).iterdir() if p.stem == name and p.suffix in (".obj", ".glb"))
-        looks[name] = facecore.register(facecore.load_face(path), model, path=path).face.vertices
+        looks[name] = facecore.prepare_file(path, model).face.vertices
     return looks
 
 
