@@ -8,6 +8,9 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 >>> blend = facecore.IdentityBlend(model, human, artistic)
 >>> result = blend.at(0.4)                          # a Face
 >>> facecore.save_obj(result, "character.obj")
+>>> goblin = facecore.prepare_file("goblin.ply", model)   # any topology, with its landmark sidecar
+>>> style = facecore.Style(model, goblin)                  # prepared once for many humans
+>>> facecore.IdentityBlend(model, human, style).at(0.4)    # on the goblin's own mesh
 """
 
 __version__ = "0.2.0"
