@@ -49,6 +49,7 @@ def test_blend_demo_writes_the_same_face_as_the_api(model, model_file, demo, tmp
     assert np.abs(trimesh.load(tmp_path / "cm.obj", process=False).vertices - expected.vertices).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_blend_files_in_the_reference_topology(model_file, demo, tmp_path):
     human, artistic = demo
     facecore.save_obj(human, tmp_path / "human.obj")
@@ -116,9 +117,9 @@ def test_threshold_out_of_range(tmp_path, value):
     assert_one_line_error(run("blend", "--demo", "-t", value, "-o", tmp_path / "o.obj"), "threshold")
 
 
-def test_blend_makes_a_missing_output_folder(tmp_path):
+def test_blend_makes_a_missing_output_folder(model_file, tmp_path):
     target = tmp_path / "new" / "deeper" / "o.obj"
-    result = run("blend", "--demo", "-t", 0.5, "-o", target)
+    result = run("blend", "--demo", "-t", 0.5, "--model", model_file, "-o", target)
     assert result.returncode == 0, result.stderr
     assert len(facecore.load_face(target).vertices) == 9409
 
@@ -144,6 +145,7 @@ def test_corrupt_model_file_is_an_error_not_a_crash(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_build_model_from_a_folder(reference, tmp_path):
     folder = tmp_path / "people"
     folder.mkdir()
@@ -157,6 +159,7 @@ def test_build_model_from_a_folder(reference, tmp_path):
     assert_one_line_error(run("build-model", "--from", tmp_path / "nowhere"), "folder not found")
 
 
+@pytest.mark.slow
 def test_bench_json_reports_every_stage(model_file):
     result = run("bench", "--json", "--rounds", 1, "--build-faces", "--model", model_file)
     assert result.returncode == 0, result.stderr
@@ -244,6 +247,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_sigterm_during_an_export_keeps_the_previous_one_and_leaves_no_parts(model_file, demo, tmp_path):
     """SIGTERM in the middle of the renames: the CLI stops as on Ctrl-C, through the export's
     cleanup, so the previous export is whole again and no temporary file is left."""

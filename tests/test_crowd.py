@@ -71,6 +71,7 @@ def cartoon_style(model, demo):
     return CrowdStyle(model, demo[1])
 
 
+@pytest.mark.slow
 def test_crowd_command_writes_the_librarys_characters(model, model_file, cartoon_style, tmp_path, capsys):
     out = tmp_path / "crowd"
     assert (
@@ -111,6 +112,7 @@ def test_crowd_command_writes_the_librarys_characters(model, model_file, cartoon
         assert np.asarray(sheet.convert("RGB")).std() > 10
 
 
+@pytest.mark.slow
 def test_crowd_of_a_folder_of_meshes(model, model_file, cartoon_style, tmp_path, capsys):
     people = tmp_path / "people"
     people.mkdir()
@@ -149,6 +151,7 @@ def test_crowd_of_a_folder_of_meshes(model, model_file, cartoon_style, tmp_path,
         ), name
 
 
+@pytest.mark.slow
 def test_crowd_on_the_artists_own_mesh(model, own_cartoon, tmp_path):
     face, registration, _ = own_cartoon
     style = CrowdStyle(model, registration)
@@ -239,6 +242,7 @@ def test_unwritable_output_folder(model_file, tmp_path, capsys):
         locked.chmod(0o700)
 
 
+@pytest.mark.slow
 def test_a_failing_character_leaves_nothing_behind(model_file, model, tmp_path, capsys):
     people = tmp_path / "people"
     people.mkdir()
@@ -293,6 +297,7 @@ def test_a_failing_character_leaves_nothing_behind(model_file, model, tmp_path, 
     shutil.rmtree(people)
 
 
+@pytest.mark.slow
 def test_crowd_stays_in_process_where_forking_would_kill_the_workers(model_file, tmp_path):
     """Under GNU OpenMP numba terminates a child forked after a parallel kernel ran: the crowd
     must see that and make the characters itself instead of losing its workers."""
@@ -334,6 +339,7 @@ def test_character_textures_read_back_with_either_deflate(cartoon_style, model, 
             assert np.array_equal(np.asarray(image.convert("RGB")), character.texture)
 
 
+@pytest.mark.slow
 def test_a_worker_that_dies_ends_the_crowd_with_an_error_and_nothing_left(
     model, cartoon_style, tmp_path, monkeypatch
 ):

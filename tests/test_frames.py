@@ -70,6 +70,7 @@ def cartoon_in_cm(model, held_out, cartoon_mesh):
     return registration, facecore.IdentityBlend(model, held_out, registration).at(0.0).vertices
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(TRANSFORMS))
 def test_an_artist_mesh_in_other_units_gives_the_same_character_in_its_own(
     name, model, held_out, cartoon_mesh, cartoon_in_cm

@@ -216,6 +216,7 @@ def network_sweep(model, network, styles):
 
 
 @needs_network
+@pytest.mark.slow
 def test_evaluate_with_the_network_fills_its_fields(network_sweep):
     run = network_sweep
     methods, styles, humans, steps = len(run.methods), 2, 3, 3
@@ -302,6 +303,7 @@ def test_report_with_the_network_reads_back(network_sweep, tmp_path):
 
 
 @needs_network
+@pytest.mark.slow
 def test_evaluate_command_with_the_network(model_file, demo, tmp_path):
     facecore.save_obj(demo[1], tmp_path / "cartoon.obj")
     report = tmp_path / "report"

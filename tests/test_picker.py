@@ -31,6 +31,7 @@ def cartoon_without_sidecar(tmp_path):
     return target, sidecar_landmarks(source)
 
 
+@pytest.mark.slow
 def test_clicks_on_the_mesh_write_a_sidecar_that_registers(qtbot, cartoon_without_sidecar, model):
     path, truth = cartoon_without_sidecar
     face = facecore.load_face(path)

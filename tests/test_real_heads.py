@@ -8,7 +8,10 @@ from real_heads import CREATURES, HEADS, head_path, likeness, seam_crack, turned
 import facecore
 from facecore import evaluate
 
-pytestmark = pytest.mark.skipif(not HEADS, reason="the real test heads are not in tests/heads")
+pytestmark = [
+    pytest.mark.skipif(not HEADS, reason="the real test heads are not in tests/heads"),
+    pytest.mark.slow,
+]
 
 
 @pytest.fixture(scope="module")

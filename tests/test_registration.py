@@ -60,6 +60,7 @@ def test_reference_topology_passes_through_unchanged(demo, reference):
     assert np.array_equal(registration.face.vertices, human.vertices)
 
 
+@pytest.mark.slow
 def test_remeshed_human_with_68_landmarks(remeshed, registered68):
     face, truth, _, _ = remeshed
     errors = relative_errors(registered68, truth)
@@ -71,6 +72,7 @@ def test_remeshed_human_with_68_landmarks(remeshed, registered68):
     assert registered68.face.vertices.shape == (9409, 3)
 
 
+@pytest.mark.slow
 def test_remeshed_human_with_8_landmarks(remeshed, reference):
     face, truth, landmarks, _ = remeshed
     chosen = [0, 8, 16, 30, 36, 45, 48, 54]
@@ -247,6 +249,7 @@ def test_tiny_and_degenerate_meshes_are_refused(reference):
         register(facecore.Face(flat, faces, name="flat.obj"), reference, landmarks={})
 
 
+@pytest.mark.slow
 def test_register_command_writes_the_reference_topology(remeshed, tmp_path):
     face, _, landmarks, _ = remeshed
     facecore.save_obj(face, tmp_path / "scan.obj")
@@ -272,6 +275,7 @@ def test_register_command_writes_the_reference_topology(remeshed, tmp_path):
     json.loads((tmp_path / "scan.landmarks.json").read_text())
 
 
+@pytest.mark.slow
 def test_holes_and_a_whole_scalp_do_not_derail_the_fit(remeshed, reference):
     face, truth, landmarks, _ = remeshed
     mesh = trimesh.Trimesh(face.vertices, face.faces, process=False)

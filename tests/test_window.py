@@ -81,6 +81,7 @@ def test_window_renders_the_faces(window, qtbot):
     assert pixels.std() > 10
 
 
+@pytest.mark.slow
 def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tmp_path):
     import subprocess
     import sys
@@ -112,9 +113,10 @@ def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tm
     assert skin_green.mean() > 0.05  # the cartoon's green skin is rendered, not an empty window
 
 
-def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_file):
+def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_file, tmp_path):
     """The default start, through the console entry, in a fresh process: the window opens on the
     demo faces, every viewport draws, and the start leaves out what it needs only later."""
+    import os
     import subprocess
     import sys
 
@@ -129,8 +131,13 @@ def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_fil
         "print('gc', gc.isenabled(), gc.get_freeze_count() > 100_000)\n"
         "sys.exit(code)\n"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env
+    )
     assert result.returncode == 0, result.stderr
+    # Qt keeps its caches under the application's name, not the script's ("-c" here)
+    assert {path.name for path in (tmp_path / "cache").iterdir()} <= {"embody"}
     lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
     assert 0 < float(lines["window-open-seconds"]) < 300
     assert lines["later"] == "[]"
@@ -341,11 +348,11 @@ def test_cancelling_a_registration_keeps_what_was_loaded(window, qtbot):
 
 SESSION_SCRIPT = """
 import sys
-from PySide6 import QtWidgets
 import facecore
 from embody.window import EmbodyWindow
+from embody.start import application
 
-app = QtWidgets.QApplication(sys.argv[:1])
+app = application()
 model = facecore.load_model(sys.argv[1])
 human, artistic = facecore.demo_faces()
 window = EmbodyWindow(model, human, artistic, 0.5)
@@ -364,6 +371,7 @@ print("closed cleanly")
 """
 
 
+@pytest.mark.slow
 def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tmp_path, reference, demo):
     import subprocess
     import sys
