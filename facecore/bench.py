@@ -2,7 +2,9 @@
 
 The plain path is what a straightforward implementation does on every slider event: float64
 basis, full recomputation of the blended feature vectors, NumPy-vectorised Rodrigues, a SciPy
-sparse right-hand side and SciPy's SuperLU solve.
+sparse right-hand side and SciPy's SuperLU solve. That solve alone, three right-hand sides, is
+the yardstick the slider's figures are given against: on a shared machine whose speed changes
+from minute to minute, a ratio measured in the same rounds is what compares across runs.
 """
 
 from __future__ import annotations
@@ -146,8 +148,10 @@ def run_benchmark(
 
         core_sweep, core_stages, plain_sweep, jumps = [], {s: [] for s in GEOMETRY_STAGES}, [], []
         full_sweep, full_stages, full_jumps = [], {s: [] for s in STAGES}, []
-        default_sweep, default_full = [], []
+        default_sweep, default_full, yardstick = [], [], []
+        rhs = np.ascontiguousarray(model.solver.right_hand_side(blend.features_at(0.5).gradients())[1:])
         for _ in range(rounds):
+            yardstick += _timed_updates(lambda t: plain.factor.solve(rhs), sweep)[0]
             total, stages = _timed_updates(blend.vertices_at, sweep, lambda: blend.timings)
             core_sweep += total
             for stage in GEOMETRY_STAGES:
@@ -162,7 +166,6 @@ def run_benchmark(
                     full_stages[stage] += stages[stage]
                 full_jumps += _timed_updates(full_update, rng.uniform(0.0, 1.0, JUMPS))[0]
                 default_full += _timed_updates(default_full_update, sweep)[0]
-        rhs = np.ascontiguousarray(model.solver.right_hand_side(blend.features_at(0.5).gradients())[1:])
         out = np.empty_like(rhs)
         bare = []
         for _ in range(rounds * SWEEP_STEPS):
@@ -181,6 +184,7 @@ def run_benchmark(
         "sweep_stages": {stage: _summary(values) for stage, values in core_stages.items()},
         "jumps": _summary(jumps),
         "bare_back_substitution": _summary(bare),
+        "superlu_yardstick": _summary(yardstick),
         "plain_reference_sweep": _summary(plain_sweep),
         "plain_agreement_cm": agreement,
     }
@@ -203,6 +207,11 @@ def run_benchmark(
         report["ratios"]["default_over_ie_full"] = (
             report["default_mode"]["full_update_sweep"]["median_ms"]
             / report["full_update"]["sweep"]["median_ms"]
+        )
+        yard = report["superlu_yardstick"]["median_ms"]
+        report["ratios"]["full_over_yardstick"] = report["full_update"]["sweep"]["median_ms"] / yard
+        report["ratios"]["default_full_over_yardstick"] = (
+            report["default_mode"]["full_update_sweep"]["median_ms"] / yard
         )
 
     say("cache load")
@@ -239,6 +248,7 @@ def format_report(report: dict) -> str:
         *[row(f"  {stage}", summary) for stage, summary in report["sweep_stages"].items()],
         row("random jumps", report["jumps"]),
         row("bare 3-column back-substitution", report["bare_back_substitution"]),
+        row("yardstick: SciPy SuperLU, 3 columns", report["superlu_yardstick"]),
         row("plain reference path (sweep)", report["plain_reference_sweep"]),
         f"  sweep / bare back-substitution: {report['ratios']['sweep_over_bare']:.2f}x; "
         f"plain / sweep: {report['ratios']['plain_over_sweep']:.1f}x "
@@ -264,7 +274,9 @@ def format_report(report: dict) -> str:
         f"  {report['default_mode']['mode']} / identity engineering: geometry "
         f"{report['ratios']['default_over_ie_sweep']:.2f}x"
         + (
-            f", full {report['ratios']['default_over_ie_full']:.2f}x"
+            f", full {report['ratios']['default_over_ie_full']:.2f}x; full update / yardstick: "
+            f"{report['default_mode']['mode']} {report['ratios']['default_full_over_yardstick']:.2f}x, "
+            f"identity engineering {report['ratios']['full_over_yardstick']:.2f}x"
             if "default_over_ie_full" in report["ratios"]
             else ""
         ),

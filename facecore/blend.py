@@ -44,7 +44,7 @@ from .registration import Registration, canonical_face
 from .rotations import compose_gradients
 from .spaces import add_components
 from .style import as_style
-from .texture import FaceTexture, blend_hue, hue_coefficients, synthesise_rgb
+from .texture import FaceTexture, FixedHueSynthesis, blend_hue, hue_coefficients
 from .uvlayout import reference_layout_texture
 
 MODES = ("imprint", "ie", "linear", "transfer")
@@ -192,11 +192,11 @@ class IdentityBlend:
             raise ParameterError("a human given by its tone alone has no hue to move toward")
         self.human_hue = amount
         style = self.style
-        self._hue_coefficients = style.hue_coefficients
-        if amount > 0:
-            self._hue_coefficients = hue_coefficients(
-                blend_hue(self.artistic_texture.hue, self.human_texture.hue, amount)
-            )
+        artistic = self.artistic_texture
+        hue = artistic.hue if amount == 0 else blend_hue(artistic.hue, self.human_texture.hue, amount)
+        self._synthesis = FixedHueSynthesis(
+            artistic.saturation, artistic.value, hue, self.model.texture.work_map
+        )
         own = self.own_mesh.texture if self.own_mesh is not None else None
         if own is not None:
             self._own_coefficients = style.own_hue_coefficients
@@ -395,16 +395,7 @@ class IdentityBlend:
             self.timings["texture"] = 0.0
             return self.artistic.texture
         started = time.perf_counter()
-        self._scatter_change(change)
-        artistic = self.artistic_texture
-        synthesise_rgb(
-            artistic.saturation,
-            artistic.value,
-            self._delta[0],
-            self._delta[1],
-            self._hue_coefficients,
-            self.texture_image,
-        )
+        self._synthesis(change, self.texture_image)
         self.timings["texture"] = time.perf_counter() - started
         return self.texture_image
 

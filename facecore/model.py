@@ -44,11 +44,11 @@ from .meshio import atomic_file
 from .reference import Reference, load_reference
 from .skin import SKIN_GENERATOR, dataset_tones, texture_seed
 from .solve import PoissonSolver
-from .spaces import PCASpace, fit_pca
+from .spaces import PCASpace, fit_pca, rounded
 from .texture import TextureSpace, fit_texture_space, split_texture
 from .uvlayout import TexelMap
 
-MODEL_FORMAT = 3
+MODEL_FORMAT = 4
 TEXTURE_RESOLUTION = 256
 DEFAULT_FACES = 400
 N_COMPONENTS = 99
@@ -305,12 +305,7 @@ def build_model(
         progress(0.88, "PCA of the texture space")
         texture, _, _ = fit_texture_space(tones, work_map, components)
         texture = dataclasses.replace(texture, images=_stored(texture.images, "images"))
-    spaces = {
-        name: dataclasses.replace(
-            space, basis=_stored(space.basis, "basis"), mean=_stored(space.mean, "mean")
-        )
-        for name, space in spaces.items()
-    }
+    spaces = {name: rounded(space, STORAGE["basis"], STORAGE["mean"]) for name, space in spaces.items()}
     progress(1.0, "model built")
     return FaceModel(**{**provisional.__dict__, "spaces": spaces, "texture": texture})
 
@@ -367,7 +362,8 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
     """Write a model to an uncompressed ``.npz`` (no pickle), atomically.
 
     Bases and texture images are written in their storage dtypes (``STORAGE``), which a model from
-    :func:`build_model` holds exactly; the inner-product weights once per triangle.
+    :func:`build_model` holds exactly, with the Gram matrices of the rounded bases (which keep
+    projections exact); the inner-product weights once per triangle.
     Uncompressed because the load is the cost that counts: deflate saved 8 % and made reading
     four times slower (docs/benchmarks.md).
     """
@@ -402,6 +398,7 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
                 f"{name}.basis": space.basis.astype(STORAGE["basis"]),
                 f"{name}.eigenvalues": space.eigenvalues,
                 f"{name}.weights": per_triangle,
+                f"{name}.gram": space.gram,
             }
         )
     with atomic_file(path) as stream:
@@ -473,6 +470,7 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
         means = {name: arrays[f"{name}.mean"] for name in GEOMETRY_SPACES}
         weights = {name: arrays[f"{name}.weights"] for name in GEOMETRY_SPACES}
         eigenvalues = {name: arrays[f"{name}.eigenvalues"] for name in GEOMETRY_SPACES}
+        grams = {name: arrays[f"{name}.gram"] for name in GEOMETRY_SPACES}
         average = arrays["average"]
         turned_over = str(arrays["turned_over"])
     except KeyError as error:
@@ -487,7 +485,10 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
             raise ModelError(f"model's {name} weights have the wrong shape", path)
         if stored[name].dtype != STORAGE["basis"] or means[name].dtype != STORAGE["mean"]:
             raise ModelError(f"model's {name} space is stored in the wrong precision", path)
-        if not np.isfinite(eigenvalues[name]).all():
+        count = len(stored[name])
+        if eigenvalues[name].shape != (count,) or grams[name].shape != (count, count):
+            raise ModelError(f"model's {name} space has the wrong shape", path)
+        if not (np.isfinite(eigenvalues[name]).all() and np.isfinite(grams[name]).all()):
             raise ModelError(f"model's {name} space is invalid", path)
     if average.shape != reference.vertices.shape or not np.isfinite(average).all():
         raise ModelError("model's average face is invalid", path)
@@ -512,6 +513,7 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
             basis=widen_half(stored[name]),
             eigenvalues=eigenvalues[name],
             weights=np.repeat(weights[name], SPACE_WIDTH[name]),
+            gram=grams[name],
         )
         for name in GEOMETRY_SPACES
     }

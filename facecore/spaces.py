@@ -40,7 +40,10 @@ class PCASpace:
     """A truncated PCA space.
 
     The basis is orthonormal in the weighted inner product ⟨a, b⟩ = Σ_d w_d a_d b_d, so a
-    projection is ``V = basis @ (w · (x − μ))`` and a reconstruction ``x = μ + basisᵀ V``.
+    projection is ``V = basis @ (w · (x − μ))`` and a reconstruction ``x = μ + basisᵀ V``. A basis
+    rounded for storage (:func:`rounded`) is orthonormal only to its rounding; its Gram matrix G
+    then makes the projection the exact least-squares one, ``V = G⁻¹ basis @ (w · (x − μ))``, so
+    that projecting a reconstruction gives back its coefficients.
 
     Attributes
     ----------
@@ -51,12 +54,15 @@ class PCASpace:
         Variance of the dataset along each component, descending.
     weights : (D,) float64
         Inner-product weight of each entry (all ones for plain PCA).
+    gram : (K, K) float64 or None
+        ⟨φ_i, φ_j⟩ of a rounded basis; None for an orthonormal one.
     """
 
     mean: np.ndarray
     basis: np.ndarray
     eigenvalues: np.ndarray
     weights: np.ndarray
+    gram: np.ndarray | None = None
 
     @property
     def dimension(self) -> int:
@@ -69,7 +75,8 @@ class PCASpace:
     def project(self, features: np.ndarray) -> np.ndarray:
         """Coefficients (K,) float64 of a feature vector (D,)."""
         centred = (np.asarray(features, np.float64) - self.mean) * self.weights
-        return dot_rows(self.basis, centred)
+        coefficients = dot_rows(self.basis, centred)
+        return coefficients if self.gram is None else np.linalg.solve(self.gram, coefficients)
 
     def reconstruct(self, coefficients: np.ndarray) -> np.ndarray:
         """Feature vector (D,) float64 of coefficients (K,)."""
@@ -124,4 +131,21 @@ def fit_pca(samples: np.ndarray, n_components: int, weights: np.ndarray | None =
         basis=np.ascontiguousarray(basis, np.float32),
         eigenvalues=values / (count - 1),
         weights=weights,
+    )
+
+
+def rounded(space: PCASpace, basis_dtype, mean_dtype) -> PCASpace:
+    """The space with its basis and mean rounded to the given dtypes (held in their own), and the
+    Gram matrix of the rounded basis (accumulated in float64, a few thousand columns at a time)."""
+    basis = space.basis.astype(basis_dtype).astype(space.basis.dtype)
+    gram = np.zeros((space.n_components, space.n_components))
+    for start in range(0, space.dimension, 8192):
+        block = basis[:, start : start + 8192].astype(np.float64)
+        gram += (block * space.weights[start : start + 8192]) @ block.T
+    return PCASpace(
+        mean=space.mean.astype(mean_dtype).astype(space.mean.dtype),
+        basis=basis,
+        eigenvalues=space.eigenvalues,
+        weights=space.weights,
+        gram=gram,
     )

@@ -8,8 +8,8 @@ precomputed images, upsamples the sum and converts to RGB with the hue fixed:
 
     channel_c = V · (1 − S · k_c(H)),   k_c(H) = clamp(min(m, 4 − m), 0, 1),  m = (n_c + H/60°) mod 6
 
-with n = 5, 3, 1 for R, G, B; k is computed once per artistic face (and human-hue amount). The
-layout these images live in (texel maps, resampling, padding) is ``uvlayout``'s.
+with n = 5, 3, 1 for R, G, B (``FixedHueSynthesis``). The layout these images live in (texel maps,
+resampling, padding) is ``uvlayout``'s.
 """
 
 from __future__ import annotations
@@ -173,54 +173,163 @@ class GradientDomain:
         return self._factor.solve(rhs)
 
 
-@numba.njit(cache=True, fastmath=True, parallel=True)
-def _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out):
-    # Rows are split over the cores: this pass over 1024² texels is the one memory- and
-    # compute-heavy step of an update (measured: 8.6 ms on one core, 4.0 ms on two).
-    full = saturation.shape[0]
-    work = delta_s.shape[0]
-    one, zero, byte, half = np.float32(1.0), np.float32(0.0), np.float32(255.0), np.float32(0.5)
-    for row in numba.prange(full):
-        ya, yb, fy = lo[row], hi[row], frac[row]
-        row_s = np.empty(work, np.float32)
-        row_v = np.empty(work, np.float32)
-        for j in range(work):
-            row_s[j] = delta_s[ya, j] + fy * (delta_s[yb, j] - delta_s[ya, j])
-            row_v[j] = delta_v[ya, j] + fy * (delta_v[yb, j] - delta_v[ya, j])
-        for col in range(full):
-            xa, xb, fx = lo[col], hi[col], frac[col]
-            s = min(max(saturation[row, col] + row_s[xa] + fx * (row_s[xb] - row_s[xa]), zero), one)
-            v = min(max(value[row, col] + row_v[xa] + fx * (row_v[xb] - row_v[xa]), zero), one)
-            scale = byte * v
-            out[row, col, 0] = np.int32(scale * (one - s * coefficients[row, col, 0]) + half)
-            out[row, col, 1] = np.int32(scale * (one - s * coefficients[row, col, 1]) + half)
-            out[row, col, 2] = np.int32(scale * (one - s * coefficients[row, col, 2]) + half)
+SYNTHESIS_LEVELS = 65535
+"""S, V and H are held for the synthesis as fractions of this many levels (uint16): the update reads
+6 bytes a texel instead of 20 (float32 S, V and three k_c), and reading is what it spends its
+time on. The rounding (at most 1/131070) moves an output byte by one in about 0.3 % of texels."""
+
+
+@numba.njit(cache=True, parallel=True)
+def _to_levels(values, out):
+    top = np.float32(SYNTHESIS_LEVELS)
+    for i in numba.prange(values.shape[0]):
+        out[i] = np.uint16(min(max(values[i], np.float32(0.0)), np.float32(1.0)) * top + np.float32(0.5))
     return out
 
 
-def synthesise_rgb(saturation, value, delta_s, delta_v, coefficients, out):
-    """Fixed-hue synthesis at full resolution.
+@numba.njit(cache=True)
+def _scatter(change, texels, images):
+    for c in range(2):
+        for m in range(texels.shape[0]):
+            images[c, texels[m]] = change[c, m]
+    return images
 
-    Adds the bilinearly upsampled identity change (working resolution) to the artistic face's
-    S and V and writes sRGB bytes into ``out``.
+
+@numba.njit(cache=True, fastmath=True)
+def _upsample_rows(images, work, factor, weights, out):
+    # Each working-resolution row of the change, interpolated along x to the full width once an
+    # update, so the per-texel pass only interpolates along y between two contiguous rows. Between
+    # the centres of texels i and i + 1 lie ``factor`` full columns with the same weights for every
+    # i (``bilinear_taps``' fractions): no gathered taps. On one core: split over two, waking the
+    # second cost more than it saved (0.53 ms median against 0.23 on the shared machine).
+    start = factor // 2
+    for j in range(work):
+        for c in range(2):
+            row = images[c, j * work : (j + 1) * work]
+            target = out[c, j]
+            for col in range(start):
+                target[col] = row[0]
+            for i in range(work - 1):
+                a = row[i]
+                step = row[i + 1] - a
+                base = start + factor * i
+                for k in range(factor):
+                    target[base + k] = a + weights[k] * step
+            for col in range(start + factor * (work - 1), target.shape[0]):
+                target[col] = row[work - 1]
+    return out
+
+
+@numba.njit(cache=True, fastmath=True)
+def _channel(m):
+    # k_c for m = n_c + 6 H in [1, 11] (hue_coefficients' arithmetic, without its general mod).
+    if m >= np.float32(6.0):
+        m -= np.float32(6.0)
+    return min(max(min(m, np.float32(4.0) - m), np.float32(0.0)), np.float32(1.0))
+
+
+@numba.njit(cache=True, fastmath=True)
+def _synthesise_row(s_row, v_row, h_row, s_a, s_b, v_a, v_b, fy, out):
+    # Flat indices with the literal 3 keep the loop vectorised (a 2-D (F, 3) index is not).
+    one, zero, byte, half = np.float32(1.0), np.float32(0.0), np.float32(255.0), np.float32(0.5)
+    unit = np.float32(1.0 / SYNTHESIS_LEVELS)
+    sextant = np.float32(6.0 / SYNTHESIS_LEVELS)
+    for col in range(s_row.shape[0]):
+        s = min(max(np.float32(s_row[col]) * unit + s_a[col] + fy * (s_b[col] - s_a[col]), zero), one)
+        v = byte * min(max(np.float32(v_row[col]) * unit + v_a[col] + fy * (v_b[col] - v_a[col]), zero), one)
+        sector = np.float32(h_row[col]) * sextant
+        out[3 * col] = np.uint8(v * (one - s * _channel(np.float32(5.0) + sector)) + half)
+        out[3 * col + 1] = np.uint8(v * (one - s * _channel(np.float32(3.0) + sector)) + half)
+        out[3 * col + 2] = np.uint8(v * (one - s * _channel(np.float32(1.0) + sector)) + half)
+
+
+@numba.njit(cache=True, fastmath=True, parallel=True)
+def _synthesise(saturation, value, hue, rows, lo, hi, frac, out):
+    full = saturation.shape[0]
+    for row in numba.prange(full):
+        ya, yb = lo[row], hi[row]
+        start = 3 * full * row
+        _synthesise_row(
+            saturation[row],
+            value[row],
+            hue[row],
+            rows[0, ya],
+            rows[0, yb],
+            rows[1, ya],
+            rows[1, yb],
+            frac[row],
+            out[start : start + 3 * full],
+        )
+    return out
+
+
+class FixedHueSynthesis:
+    """A face's texture with an identity change in S and V and its hue held: set up once per face
+    and hue, then written for each change (an update of the slider).
+
+    The change, at the working resolution, is bilinearly upsampled to the full one and added to
+    the face's S and V (clamped to [0, 1]); each channel is then V · (1 − S · k_c(H)).
 
     Parameters
     ----------
-    saturation, value : (F, F) float32
-        The artistic face's S and V at full resolution.
-    delta_s, delta_v : (W, W) float32
-        The identity change at working resolution.
-    coefficients : (F, F, 3) float32
-        k_c(H) of the artistic (or blended) hue.
-    out : (F, F, 3) uint8
-
-    Returns
-    -------
-    out
+    saturation, value, hue : (F, F) float32
+        The face's S, V and H at full resolution, in [0, 1] (H the one to keep: the artistic face's
+        or one moved toward the human's). Held as uint16 levels (``SYNTHESIS_LEVELS``).
+    work_map : TexelMap
+        The layout at the working resolution W that changes are given in (F a multiple of W).
     """
-    lo, hi, frac = bilinear_taps(saturation.shape[0], delta_s.shape[0])
-    with _PARALLEL_KERNELS:
-        return _synthesise(saturation, value, delta_s, delta_v, coefficients, lo, hi, frac, out)
+
+    def __init__(self, saturation: np.ndarray, value: np.ndarray, hue: np.ndarray, work_map: TexelMap):
+        full, work = saturation.shape[0], work_map.size
+        if (
+            saturation.shape != (full, full)
+            or value.shape != saturation.shape
+            or hue.shape != saturation.shape
+        ):
+            raise ValueError(
+                f"S, V and H must be square and alike, got {saturation.shape}, {value.shape}, {hue.shape}"
+            )
+        if full % work:
+            raise ValueError(f"the full resolution {full} is not a multiple of the working one {work}")
+        self.work_map = work_map
+        self.levels = [
+            _to_levels(
+                np.ascontiguousarray(channel, np.float32).reshape(-1), np.empty(full * full, np.uint16)
+            ).reshape(full, full)
+            for channel in (saturation, value, hue)
+        ]
+        self._taps = bilinear_taps(full, work)
+        factor = full // work
+        self._weights = np.ascontiguousarray(self._taps[2][factor // 2 : factor // 2 + factor])
+        self._images = np.zeros((2, work * work), np.float32)
+        self._rows = np.empty((2, work, full), np.float32)
+
+    @property
+    def size(self) -> int:
+        return self.levels[0].shape[0]
+
+    def __call__(self, change: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write the texture with ``change`` into ``out`` and return it.
+
+        Parameters
+        ----------
+        change : (2, M) float
+            The change of S and V at the working layout's masked texels.
+        out : (F, F, 3) uint8, C-contiguous
+
+        Returns
+        -------
+        out
+        """
+        if out.shape != (self.size, self.size, 3) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-contiguous ({self.size}, {self.size}, 3) uint8 array")
+        lo, hi, frac = self._taps
+        work = self.work_map.size
+        _scatter(np.asarray(change), self.work_map.texels, self._images)
+        with _PARALLEL_KERNELS:
+            _upsample_rows(self._images, work, self.size // work, self._weights, self._rows)
+            _synthesise(*self.levels, self._rows, lo, hi, frac, out.reshape(-1))
+        return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,11 +10,11 @@ from facecore.dataset import HELD_OUT_SEED_BASE, held_out_human
 from facecore.errors import ParameterError
 from facecore.skin import skin_colours, skin_texture, texture_seed
 from facecore.texture import (
+    FixedHueSynthesis,
     GradientDomain,
     blend_hue,
     fit_texture_space,
     hue_coefficients,
-    synthesise_rgb,
     to_hsv,
 )
 from facecore.uvlayout import TexelMap, downsample, full_map, upsample
@@ -63,14 +63,29 @@ def test_hue_coefficients_equal_the_float32_formula_at_every_hue():
     assert np.array_equal(got.reshape(-1, 3), expected)
 
 
-def test_synthesis_without_change_reproduces_the_texture():
+def test_synthesis_without_change_reproduces_the_texture(reference):
     rgb = np.random.default_rng(1).integers(0, 256, (128, 128, 3), dtype=np.uint8)
     hsv = to_hsv(rgb)
-    zero = np.zeros((32, 32), np.float32)
-    out = synthesise_rgb(
-        hsv[..., 1], hsv[..., 2], zero, zero, hue_coefficients(hsv[..., 0]), np.empty_like(rgb)
-    )
+    work = TexelMap.of(reference.uv, reference.faces, 32)
+    synthesis = FixedHueSynthesis(hsv[..., 1], hsv[..., 2], hsv[..., 0], work)
+    out = synthesis(np.zeros((2, work.count)), np.empty_like(rgb))
     assert np.abs(out.astype(int) - rgb).max() <= 1
+
+
+def test_synthesis_is_the_fixed_hue_formula_on_the_upsampled_change(reference, demo):
+    work = TexelMap.of(reference.uv, reference.faces, 256)
+    hsv = to_hsv(demo[1].texture)
+    change = np.random.default_rng(4).normal(0.0, 0.05, (2, work.count))
+    out = FixedHueSynthesis(hsv[..., 1], hsv[..., 2], hsv[..., 0], work)(
+        change, np.empty((1024, 1024, 3), np.uint8)
+    )
+    delta = [upsample(work.to_image(channel.astype(np.float32))) for channel in change]
+    saturation = np.clip(hsv[..., 1] + delta[0], 0, 1)[..., None]
+    value = np.clip(hsv[..., 2] + delta[1], 0, 1)[..., None]
+    expected = np.round(255 * value * (1 - saturation * hue_coefficients(hsv[..., 0])))
+    difference = np.abs(out - expected)
+    print(f"synthesis against the float64 formula: {100 * (difference > 0).mean():.2f} % of bytes off by one")
+    assert difference.max() <= 1 and (difference > 0).mean() < 0.01
 
 
 def test_hue_moves_the_shorter_way_by_the_square_of_the_amount():
@@ -163,6 +178,7 @@ def test_human_hue_amount_moves_the_hue(model, demo):
         blend.set_human_hue(1.5)
 
 
+@pytest.mark.slow
 def test_held_out_texture_is_captured_by_its_projection(model, reference):
     space = model.texture
     layout = full_map()

@@ -39,7 +39,7 @@ from facecore import crowd, meshio
 from facecore.dataset import HELD_OUT_SEED_BASE, held_out_human
 from facecore.model import cache_path, read_model
 from facecore.skin import skin_colours, skin_texture, texture_seed
-from facecore.texture import synthesise_rgb
+from facecore.texture import FixedHueSynthesis
 from facecore.uvlayout import full_map
 
 
@@ -88,17 +88,8 @@ def stages(model, style, t, repeats):
     out["selection_and_solve"], _ = timed(lambda: style._vertices(vertices, t), repeats)
     change = style._texture_change(tone, t)
     image = np.empty(style.texture.saturation.shape + (3,), np.uint8)
-    out["texture_synthesis"], _ = timed(
-        lambda: synthesise_rgb(
-            style.texture.saturation,
-            style.texture.value,
-            change[0],
-            change[1],
-            style._hue_coefficients,
-            image,
-        ),
-        repeats,
-    )
+    synthesis = FixedHueSynthesis(style.texture.saturation, style.texture.value, style.texture.hue, work)
+    out["texture_synthesis"], _ = timed(lambda: synthesis(change, image), repeats)
     out["character_total"], face = timed(lambda: style.sampled_character(next(counter), t), repeats)
     out["preview"], _ = timed(lambda: crowd._preview(face), repeats)
 
