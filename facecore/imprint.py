@@ -127,10 +127,12 @@ class Imprint:
 
 def imprint_texture_change(space, tone: np.ndarray) -> np.ndarray:
     """The imprint's full texture change: the human's tone deviation from the average, within the
-    texture space (its components' precomputed Poisson solutions), (2, M) float64.
+    texture space (its components' precomputed Poisson solutions), (2, M) float32.
 
     The deviation outside the space (the skin's fine detail) is left out: with it the change
     reached ΔE 0.82 from the artistic face at t = 0, three times identity engineering's 0.23.
     """
-    coefficients = space.project(tone)
+    # In the images' float32: a float64 product would first copy all of them (99 × 2 × M) to
+    # float64, 30 ms of a crowd character's 300.
+    coefficients = space.project(tone).astype(space.images.dtype)
     return np.tensordot(coefficients, space.images, axes=1)
