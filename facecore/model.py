@@ -27,6 +27,7 @@ import warnings
 import zipfile
 import zlib
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +36,9 @@ import numpy as np
 import platformdirs
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from llvmlite import ir as llvm_ir
+from numba import types
+from numba.extending import intrinsic
 from threadpoolctl import threadpool_limits
 
 from .dataset import DATASET_SEED, folder_faces, sample_humans
@@ -203,14 +207,16 @@ def _inputs_key(
     return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
 
 
-def _assemble(reference, average, spaces, n_faces, source, key, turned_over, texture=None) -> FaceModel:
+def _assemble(
+    reference, average, spaces, n_faces, source, key, turned_over, texture=None, solver=None
+) -> FaceModel:
     return FaceModel(
         texture=texture,
         reference=reference,
         average=average,
         spaces=spaces,
         rest=RestFrames.of(average, reference.faces),
-        solver=PoissonSolver(average, reference.faces),
+        solver=solver or PoissonSolver(average, reference.faces),
         n_faces=n_faces,
         source=source,
         key=key,
@@ -315,29 +321,39 @@ def _stored(array: np.ndarray, kind: str) -> np.ndarray:
     return array.astype(STORAGE[kind]).astype(array.dtype)
 
 
-@numba.njit(cache=True, parallel=True)
-def _widen_half(bits, scale, out):
-    # Exactly float16 → float32 from the bit fields: an integer significand (with the implicit
-    # bit for normal numbers) times a power of two from a 32-entry table, no subnormal float
-    # arithmetic; numpy's cast takes 1.6 times as long.
-    block = 1 << 16
-    for start in numba.prange((bits.shape[0] + block - 1) // block):
-        for i in range(start * block, min(bits.shape[0], (start + 1) * block)):
-            word = np.int32(bits[i])
-            exponent = (word >> 10) & 31
-            significand = (word & 1023) + (1024 if exponent > 0 else 0)
-            magnitude = np.float32(significand) * scale[exponent]
-            out[i] = -magnitude if word & 0x8000 else magnitude
+@intrinsic
+def _as_float32(typingctx, bits):
+    """The float32 whose bits are the uint32 ``bits``."""
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], llvm_ir.FloatType())
+
+    return types.float32(types.uint32), codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def _widen_half(bits, out):
+    # Exactly float16 → float32 from the bit fields: a normal number moves its exponent and
+    # significand into place, a subnormal one is its significand times 2⁻²⁴ (no subnormal float
+    # arithmetic); vectorised, 3 times faster than numpy's cast. One core: the time left is the
+    # fresh pages of the output, which a second core did not make faster.
+    for i in range(bits.shape[0]):
+        word = np.uint32(bits[i])
+        sign = (word & np.uint32(0x8000)) << np.uint32(16)
+        shifted = (word & np.uint32(0x7FFF)) << np.uint32(13)
+        if (word & np.uint32(0x7C00)) == np.uint32(0x7C00):  # infinity or NaN
+            normal = _as_float32(sign | np.uint32(0x7F800000) | shifted)
+        else:
+            normal = _as_float32(sign | (shifted + np.uint32(112 << 23)))
+        small = np.float32(word & np.uint32(0x3FF)) * np.float32(2.0**-24)
+        out[i] = normal if word & np.uint32(0x7C00) else (-small if sign else small)
     return out
 
 
-_HALF_SCALE = np.array([2.0**-24] + [2.0 ** (e - 25) for e in range(1, 31)] + [np.inf], np.float32)
-
-
 def widen_half(array: np.ndarray) -> np.ndarray:
-    """A float16 array as float32 (exactly; infinities and NaNs become infinities)."""
+    """A float16 array as float32, exactly (NaNs stay NaNs, infinities infinities)."""
     flat = np.ascontiguousarray(array).reshape(-1).view(np.uint16)
-    return _widen_half(flat, _HALF_SCALE, np.empty(flat.shape, np.float32)).reshape(array.shape)
+    return _widen_half(flat, np.empty(flat.shape, np.float32)).reshape(array.shape)
 
 
 def default_cache_dir() -> Path:
@@ -406,14 +422,21 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
     return path
 
 
-def _mapped_arrays(path: Path) -> dict[str, np.ndarray]:
-    """The arrays of an uncompressed ``.npz``, each checked against its CRC-32, as read-only
-    views of the file mapped into memory (the float16 ones are widened from there).
+def _check_members(members: list[tuple[str, memoryview, int]]) -> None:
+    for name, member, crc in members:
+        if zlib.crc32(member) != crc:
+            raise ValueError(f"{name} fails its CRC-32")
+
+
+def _mapped_arrays(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[str, memoryview, int]]]:
+    """The arrays of an uncompressed ``.npz`` as read-only views of the file mapped into memory
+    (copies for all but the float16 ones, which are widened from there), and each member's bytes
+    with the CRC-32 they must have (``_check_members``; not checked yet).
 
     ``np.load`` copies every member out of the zip in 256 kB reads; mapping it spares that copy
-    of 60 MB and its fresh pages, a fifth of the load (docs/benchmarks.md).
+    of 60 MB.
     """
-    arrays = {}
+    arrays, members = {}, []
     with open(path, "rb") as stream, zipfile.ZipFile(stream) as archive:
         mapped = mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
         for info in archive.infolist():
@@ -422,8 +445,9 @@ def _mapped_arrays(path: Path) -> dict[str, np.ndarray]:
             name_length, extra_length = struct.unpack_from("<HH", mapped, info.header_offset + 26)
             start = info.header_offset + 30 + name_length + extra_length
             member = memoryview(mapped)[start : start + info.file_size]
-            if len(member) != info.file_size or zlib.crc32(member) != info.CRC:
-                raise ValueError(f"{info.filename} fails its CRC-32")
+            if len(member) != info.file_size:
+                raise ValueError(f"{info.filename} is cut short")
+            members.append((info.filename, member, info.CRC))
             header = io.BytesIO(member[: min(len(member), 4096)])
             version = np.lib.format.read_magic(header)
             read_header = (
@@ -437,9 +461,9 @@ def _mapped_arrays(path: Path) -> dict[str, np.ndarray]:
             count = int(np.prod(shape))
             array = np.frombuffer(member, dtype, count=count, offset=header.tell()).reshape(shape)
             # Views of the mapping are kept only for what is widened at once; the file is unmapped
-            # when the last of them goes.
+            # when the last of them (and the check's) goes.
             arrays[info.filename[: -len(".npy")]] = array if dtype == np.float16 else array.copy()
-    return arrays
+    return arrays, members
 
 
 def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
@@ -452,13 +476,33 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
         built from other inputs, or with non-finite values.
     """
     path = Path(path)
-    reference = load_reference()
     try:
-        arrays = _mapped_arrays(path)
+        arrays, members = _mapped_arrays(path)
     except FileNotFoundError:
         raise ModelError("model file not found", path) from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, struct.error) as error:
         raise ModelError(f"model file is corrupt ({error})", path) from None
+    # The CRCs and the factorisation run in threads beside the widening: zlib and cholespy
+    # release the GIL, as the widening kernel does (docs/benchmarks.md has the load's parts).
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        checked = pool.submit(_check_members, members)
+        try:
+            model = _model_of(arrays, path, expected_key, pool)
+        finally:
+            # A damaged byte explains whatever else went wrong, so it is what is reported.
+            try:
+                checked.result()
+            except ValueError as error:
+                raise ModelError(f"model file is corrupt ({error})", path) from None
+    return model
+
+
+def _model_of(
+    arrays: dict[str, np.ndarray], path: Path, expected_key: str | None, pool: ThreadPoolExecutor
+) -> FaceModel:
+    """The model of a file's arrays (``_mapped_arrays``), checked to be what this version writes;
+    its reconstruction system is factored in ``pool`` meanwhile."""
+    reference = load_reference()
     try:
         if int(arrays["format"]) != MODEL_FORMAT:
             raise ModelError(f"model format {int(arrays['format'])} is not {MODEL_FORMAT}", path)
@@ -494,6 +538,7 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
         raise ModelError("model's average face is invalid", path)
     if turned_over not in TURNED_OVER_HANDLING:
         raise ModelError(f"model's turned-over handling {turned_over!r} is unknown", path)
+    solver = pool.submit(PoissonSolver, average, reference.faces)
     texture = None
     if "tex.images" in arrays:
         work_map = TexelMap.of(reference.uv, reference.faces, int(arrays["tex.resolution"]))
@@ -526,6 +571,7 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
         str(arrays["key"]),
         turned_over,
         texture,
+        solver.result(),
     )
 
 

@@ -185,7 +185,9 @@ def test_half_precision_widens_exactly():
     assert widened.dtype == np.float32
     assert np.array_equal(widened[finite], half[finite].astype(np.float32))
     assert np.array_equal(np.signbit(widened[finite]), np.signbit(half[finite]))
-    assert np.isinf(widened[~finite]).all()
+    assert np.array_equal(np.isnan(widened), np.isnan(half)) and np.array_equal(
+        np.isinf(widened), np.isinf(half)
+    )
 
 
 def test_a_built_model_is_already_at_its_stored_precision(model):
