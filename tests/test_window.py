@@ -417,3 +417,33 @@ def test_a_drag_that_pauses_shows_the_full_result(window, qtbot):
         assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.08))
     finally:
         window.slider.setSliderDown(False)
+
+
+def test_the_first_start_model_build_can_be_cancelled_and_reports_to_the_terminal(
+    qtbot, tmp_path, monkeypatch
+):
+    """The first start builds the model behind a dialog with Cancel; the terminal sees the same
+    progress, and a cancelled build leaves nothing in the cache."""
+    from PySide6 import QtCore, QtWidgets
+
+    from embody.start import _model_with_progress, application
+    from facecore.errors import CancelledError
+
+    monkeypatch.setenv("EMBODY_CACHE_DIR", str(tmp_path))
+    seen = []
+
+    def cancel_the_dialog():
+        dialogs = [
+            w for w in QtWidgets.QApplication.topLevelWidgets() if isinstance(w, QtWidgets.QProgressDialog)
+        ]
+        for dialog in dialogs:
+            assert dialog.findChild(QtWidgets.QPushButton).text() == "Cancel"
+            dialog.cancel()
+        if not dialogs:
+            QtCore.QTimer.singleShot(50, cancel_the_dialog)
+
+    QtCore.QTimer.singleShot(50, cancel_the_dialog)
+    with pytest.raises(CancelledError, match="cancelled"):
+        _model_with_progress(application(), lambda fraction, message: seen.append(message))
+    assert seen, "the terminal saw no progress"
+    assert not list(tmp_path.iterdir())
