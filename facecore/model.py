@@ -64,8 +64,8 @@ TURNED_OVER_ANGLE = np.pi / 2
 STORAGE = {"basis": np.float16, "mean": np.float32, "images": np.float16}
 """The dtype each kind of array is stored in (and rounded to at build): the PCA bases of the
 geometry and the texture images in half precision, the geometry means in single. Measured
-against the single-precision model: vertices within 4e-5 cm, texels within one level of 255 at
-1 texel in 10⁴ (docs/benchmarks.md)."""
+against the single-precision model of the same faces: vertices within 4e-5 cm (of a 38 cm face),
+texture bytes within one level, 0.1 % of them off (docs/benchmarks.md)."""
 CACHE_NAME = re.compile(r"^model-v(\d+)-([0-9a-f]{20})\.npz$")
 """The names of cache files (``cache_path``): the format version and the key's first 20 digits."""
 
@@ -335,7 +335,7 @@ def _as_float32(typingctx, bits):
 def _widen_half(bits, out):
     # Exactly float16 → float32 from the bit fields: a normal number moves its exponent and
     # significand into place, a subnormal one is its significand times 2⁻²⁴ (no subnormal float
-    # arithmetic); vectorised, 3 times faster than numpy's cast. One core: the time left is the
+    # arithmetic); vectorised, twice as fast as numpy's cast. One core: the time left is the
     # fresh pages of the output, which a second core did not make faster.
     for i in range(bits.shape[0]):
         word = np.uint32(bits[i])
@@ -381,7 +381,7 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
     :func:`build_model` holds exactly, with the Gram matrices of the rounded bases (which keep
     projections exact); the inner-product weights once per triangle.
     Uncompressed because the load is the cost that counts: deflate saved 8 % and made reading
-    four times slower (docs/benchmarks.md).
+    nine times slower (docs/benchmarks.md).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -175,14 +175,15 @@ class GradientDomain:
 
 SYNTHESIS_LEVELS = 65535
 """S, V and H are held for the synthesis as fractions of this many levels (uint16): the update reads
-6 bytes a texel instead of 20 (float32 S, V and three k_c), and reading is what it spends its
-time on. The rounding (at most 1/131070) moves an output byte by one in about 0.3 % of texels."""
+6 bytes a texel instead of 20 (float32 S, V and three k_c). The rounding (at most 1/131070) moves
+an output byte by one in 0.09 % of bytes (tests/test_texture.py prints it)."""
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _to_levels(values, out):
+    # One core: it runs once per blend, often in a worker thread beside the window's updates.
     top = np.float32(SYNTHESIS_LEVELS)
-    for i in numba.prange(values.shape[0]):
+    for i in range(values.shape[0]):
         out[i] = np.uint16(min(max(values[i], np.float32(0.0)), np.float32(1.0)) * top + np.float32(0.5))
     return out
 
@@ -399,7 +400,7 @@ class TextureSpace:
         V_i = φ_iᵀ D (tone − average), which is imagesᵢᵀ (DᵀD + εI)(tone − average) since the
         images are (DᵀD + εI)⁻¹Dᵀφ_i (the dataset's mean gradient is D average, so no mean is
         subtracted in the gradient domain). Through the images, the projectors Dᵀφ_i need not be
-        kept: half the texture space's bytes, for one sparse product per projection (about 5 ms).
+        kept: half the texture space's bytes, for one sparse product per projection (6–12 ms here).
         """
         centred = np.asarray(tone, np.float64) - self.average
         weighted = np.ascontiguousarray((self.domain.normal @ centred.T).T)
