@@ -25,9 +25,7 @@ import tempfile
 import time
 import warnings
 import zipfile
-import zlib
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +34,7 @@ import numpy as np
 import platformdirs
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from isal import isal_zlib
 from llvmlite import ir as llvm_ir
 from numba import types
 from numba.extending import intrinsic
@@ -207,16 +206,14 @@ def _inputs_key(
     return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
 
 
-def _assemble(
-    reference, average, spaces, n_faces, source, key, turned_over, texture=None, solver=None
-) -> FaceModel:
+def _assemble(reference, average, spaces, n_faces, source, key, turned_over, texture=None) -> FaceModel:
     return FaceModel(
         texture=texture,
         reference=reference,
         average=average,
         spaces=spaces,
         rest=RestFrames.of(average, reference.faces),
-        solver=solver or PoissonSolver(average, reference.faces),
+        solver=PoissonSolver(average, reference.faces),
         n_faces=n_faces,
         source=source,
         key=key,
@@ -336,7 +333,8 @@ def _widen_half(bits, out):
     # Exactly float16 → float32 from the bit fields: a normal number moves its exponent and
     # significand into place, a subnormal one is its significand times 2⁻²⁴ (no subnormal float
     # arithmetic); vectorised, twice as fast as numpy's cast. One core: the time left is the
-    # fresh pages of the output, which a second core did not make faster.
+    # fresh pages of the output, which a second core did not make faster. Without the GIL, so
+    # that a load in a worker thread leaves the window's thread running.
     for i in range(bits.shape[0]):
         word = np.uint32(bits[i])
         sign = (word & np.uint32(0x8000)) << np.uint32(16)
@@ -422,21 +420,16 @@ def save_model(model: FaceModel, path: str | Path) -> Path:
     return path
 
 
-def _check_members(members: list[tuple[str, memoryview, int]]) -> None:
-    for name, member, crc in members:
-        if zlib.crc32(member) != crc:
-            raise ValueError(f"{name} fails its CRC-32")
+def _mapped_arrays(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of an uncompressed ``.npz``, each checked against its CRC-32, as read-only views
+    of the file mapped into memory (copies for all but the float16 ones, which are widened from
+    there).
 
-
-def _mapped_arrays(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[str, memoryview, int]]]:
-    """The arrays of an uncompressed ``.npz`` as read-only views of the file mapped into memory
-    (copies for all but the float16 ones, which are widened from there), and each member's bytes
-    with the CRC-32 they must have (``_check_members``; not checked yet).
-
-    ``np.load`` copies every member out of the zip in 256 kB reads; mapping it spares that copy
-    of 60 MB.
+    ``np.load`` copies every member out of the zip in 256 kB reads and checks it with zlib's CRC;
+    mapping spares the copy of 60 MB, and ISA-L's CRC (``isal``, a dependency for the crowd's PNGs)
+    takes 5 ms where zlib's took 30 (docs/benchmarks.md).
     """
-    arrays, members = {}, []
+    arrays = {}
     with open(path, "rb") as stream, zipfile.ZipFile(stream) as archive:
         mapped = mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
         for info in archive.infolist():
@@ -445,9 +438,8 @@ def _mapped_arrays(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[str, m
             name_length, extra_length = struct.unpack_from("<HH", mapped, info.header_offset + 26)
             start = info.header_offset + 30 + name_length + extra_length
             member = memoryview(mapped)[start : start + info.file_size]
-            if len(member) != info.file_size:
-                raise ValueError(f"{info.filename} is cut short")
-            members.append((info.filename, member, info.CRC))
+            if len(member) != info.file_size or isal_zlib.crc32(member) != info.CRC:
+                raise ValueError(f"{info.filename} fails its CRC-32")
             header = io.BytesIO(member[: min(len(member), 4096)])
             version = np.lib.format.read_magic(header)
             read_header = (
@@ -461,9 +453,9 @@ def _mapped_arrays(path: Path) -> tuple[dict[str, np.ndarray], list[tuple[str, m
             count = int(np.prod(shape))
             array = np.frombuffer(member, dtype, count=count, offset=header.tell()).reshape(shape)
             # Views of the mapping are kept only for what is widened at once; the file is unmapped
-            # when the last of them (and the check's) goes.
+            # when the last of them goes.
             arrays[info.filename[: -len(".npy")]] = array if dtype == np.float16 else array.copy()
-    return arrays, members
+    return arrays
 
 
 def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
@@ -477,31 +469,16 @@ def read_model(path: str | Path, expected_key: str | None = None) -> FaceModel:
     """
     path = Path(path)
     try:
-        arrays, members = _mapped_arrays(path)
+        arrays = _mapped_arrays(path)
     except FileNotFoundError:
         raise ModelError("model file not found", path) from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, struct.error) as error:
         raise ModelError(f"model file is corrupt ({error})", path) from None
-    # The CRCs and the factorisation run in threads beside the widening: zlib and cholespy
-    # release the GIL, as the widening kernel does (docs/benchmarks.md has the load's parts).
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        checked = pool.submit(_check_members, members)
-        try:
-            model = _model_of(arrays, path, expected_key, pool)
-        finally:
-            # A damaged byte explains whatever else went wrong, so it is what is reported.
-            try:
-                checked.result()
-            except ValueError as error:
-                raise ModelError(f"model file is corrupt ({error})", path) from None
-    return model
+    return _model_of(arrays, path, expected_key)
 
 
-def _model_of(
-    arrays: dict[str, np.ndarray], path: Path, expected_key: str | None, pool: ThreadPoolExecutor
-) -> FaceModel:
-    """The model of a file's arrays (``_mapped_arrays``), checked to be what this version writes;
-    its reconstruction system is factored in ``pool`` meanwhile."""
+def _model_of(arrays: dict[str, np.ndarray], path: Path, expected_key: str | None) -> FaceModel:
+    """The model of a file's arrays (``_mapped_arrays``), checked to be what this version writes."""
     reference = load_reference()
     try:
         if int(arrays["format"]) != MODEL_FORMAT:
@@ -538,7 +515,6 @@ def _model_of(
         raise ModelError("model's average face is invalid", path)
     if turned_over not in TURNED_OVER_HANDLING:
         raise ModelError(f"model's turned-over handling {turned_over!r} is unknown", path)
-    solver = pool.submit(PoissonSolver, average, reference.faces)
     texture = None
     if "tex.images" in arrays:
         work_map = TexelMap.of(reference.uv, reference.faces, int(arrays["tex.resolution"]))
@@ -571,7 +547,6 @@ def _model_of(
         str(arrays["key"]),
         turned_over,
         texture,
-        solver.result(),
     )
 
 
