@@ -248,7 +248,7 @@ def format_report(report: dict) -> str:
         *[row(f"  {stage}", summary) for stage, summary in report["sweep_stages"].items()],
         row("random jumps", report["jumps"]),
         row("bare 3-column back-substitution", report["bare_back_substitution"]),
-        row("yardstick: SciPy SuperLU, 3 columns", report["superlu_yardstick"]),
+        row("yardstick: SuperLU, 3 columns", report["superlu_yardstick"]),
         row("plain reference path (sweep)", report["plain_reference_sweep"]),
         f"  sweep / bare back-substitution: {report['ratios']['sweep_over_bare']:.2f}x; "
         f"plain / sweep: {report['ratios']['plain_over_sweep']:.1f}x "
