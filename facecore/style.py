@@ -47,8 +47,9 @@ class Style:
     texture : FaceTexture or None
         Its colour split into tone and hue in the reference layout (None without a colour or a
         texture space).
-    hue_coefficients, own_hue_coefficients : arrays or None
-        Its hue, ready for synthesis, in the reference layout and on its own texture.
+    own_hue_coefficients : (H, W, 3) float32 or None
+        The hue of its own texture, ready for synthesis (the reference layout's synthesis takes
+        the hue as it is).
     """
 
     def __init__(self, model: FaceModel, artistic):
@@ -65,11 +66,10 @@ class Style:
         self.centroid = self.face.vertices.mean(axis=0)
         self.features: GeometryFeatures = model.features(self.face.vertices)
         self.texture: FaceTexture | None = None
-        self.hue_coefficients = self.own_hue_coefficients = None
+        self.own_hue_coefficients = None
         layout = reference_layout_texture(self.face, model.reference) if model.texture is not None else None
         if layout is not None:
             self.texture = model.texture.split(layout)
-            self.hue_coefficients = hue_coefficients(self.texture.hue)
             if self.own_mesh is not None and self.own_mesh.texture is not None:
                 self.own_hue_coefficients = hue_coefficients(self.own_mesh.texture.hue)
 
