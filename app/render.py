@@ -3,6 +3,10 @@
 Without an X display VTK renders through EGL (Mesa's llvmpipe on a machine without a GPU:
 libEGL with Mesa's EGL driver and DRI, Debian's libegl1, libegl-mesa0 and libgl1-mesa-dri);
 asking for its EGL window up front spares the warning it prints when it finds no X server.
+
+pyvista is imported by what draws with it, not at the top: ``pyvista.plotting`` (with the
+matplotlib it pulls in) takes 0.9–1.3 s to import, and ``embody crowd`` imports this module at
+its start. The crowd's sheet is drawn with VTK's own classes, set up as pyvista sets them up.
 """
 
 from __future__ import annotations
@@ -10,27 +14,33 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
-import pyvista as pv
-from PIL import Image, ImageDraw
-
 import facecore
+
+if TYPE_CHECKING:
+    import pyvista as pv
 
 TILE = (360, 420)
 CROWD_SHEET_WIDTH = 1600
 CROWD_TILE_WIDTHS = (120, 200)
 BACKGROUND = "#2b2d31"
 TITLE_COLOUR = (235, 235, 235)
+PYVISTA_DEFAULT_COLOUR = (173, 216, 230)
+"""pyvista's theme colour ("lightblue"), which its meshes coloured per vertex keep as specular colour."""
 
 
 def face_polydata(face: facecore.Face) -> pv.PolyData:
     """A pyvista mesh of a face, with its UVs when it has them."""
+    import pyvista as pv
+
     cells = np.hstack([np.full((len(face.faces), 1), 3, np.int64), face.faces]).ravel()
     mesh = pv.PolyData(np.array(face.vertices, np.float64), cells)
     if face.uv is not None:
@@ -42,6 +52,8 @@ def face_polydata(face: facecore.Face) -> pv.PolyData:
 
 def add_face(plotter: pv.Plotter, face: facecore.Face, name: str = "face"):
     """Add a face with its texture, vertex colours or the flat default skin; returns the actor."""
+    import pyvista as pv
+
     mesh = face_polydata(face)
     if face.texture is not None and face.uv is not None:
         return plotter.add_mesh(
@@ -57,6 +69,8 @@ def add_face(plotter: pv.Plotter, face: facecore.Face, name: str = "face"):
 
 def render_sheet(faces: list[facecore.Face], titles: list[str], columns: int = 4, tile=TILE) -> np.ndarray:
     """Render faces front-on, one per tile, into an (H, W, 3) uint8 contact sheet."""
+    import pyvista as pv
+
     rows = -(-len(faces) // columns)
     plotter = pv.Plotter(
         off_screen=True, shape=(rows, columns), window_size=(tile[0] * columns, tile[1] * rows), border=False
@@ -75,6 +89,8 @@ def render_sheet(faces: list[facecore.Face], titles: list[str], columns: int = 4
 
 
 def _draw_titles(image: np.ndarray, titles: list[str], columns: int, tile) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
     sheet = Image.fromarray(image)
     draw = ImageDraw.Draw(sheet)
     for index, title in enumerate(titles):
@@ -84,7 +100,7 @@ def _draw_titles(image: np.ndarray, titles: list[str], columns: int, tile) -> np
     return np.asarray(sheet)
 
 
-def render_crowd(faces: list[facecore.Face], titles: list[str], tile=None) -> np.ndarray:
+def render_crowd(faces: Sequence[facecore.Face], titles: list[str], tile=None) -> np.ndarray:
     """Render many faces front-on in a near-square grid, into an (H, W, 3) uint8 contact sheet.
 
     Tiles are 200 × 240 pixels, narrower (down to 120) when that keeps the sheet within
@@ -93,42 +109,166 @@ def render_crowd(faces: list[facecore.Face], titles: list[str], tile=None) -> np
     One scene with every face in its cell and one orthographic camera, drawn in a single pass
     without multisampling: on Mesa's software renderer that measured 2–5 times faster than a
     viewport per face with pyvista's default 8× MSAA (docs/crowd.md).
+
+    ``faces`` may fill while this runs, as :func:`facecore.crowd.make_crowd` hands it the
+    characters while its workers make them: the window is made and its shaders compiled on the
+    first face, and each face is made a mesh and a texture as it is read. Only the cells, which
+    depend on every face's extent, and the drawing itself wait for the last.
     """
     columns = max(1, math.ceil(math.sqrt(len(faces))))
     rows = -(-len(faces) // columns)
     if tile is None:
         width = int(np.clip(CROWD_SHEET_WIDTH // columns, *CROWD_TILE_WIDTHS))
         tile = (width, width * 6 // 5)
-    lows = np.array([face.vertices.min(axis=0) for face in faces])
-    highs = np.array([face.vertices.max(axis=0) for face in faces])
-    extent = (highs - lows).max(axis=0)
-    cell_w = 1.15 * max(extent[0], extent[1] * tile[0] / tile[1])
-    cell_h = cell_w * tile[1] / tile[0]
-    below_title = np.array([0.0, -0.03 * cell_h, 0.0])
-    plotter = pv.Plotter(off_screen=True, window_size=(tile[0] * columns, tile[1] * rows), border=False)
+    scene = _CrowdScene((tile[0] * columns, tile[1] * rows))
     try:
-        plotter.disable_anti_aliasing()
-        plotter.set_background(BACKGROUND)
         for index, face in enumerate(faces):
+            scene.add(face)
+            if index == 0:
+                scene.render()  # the window and the shaders, while the other faces are made
+        lows = np.array([face.vertices.min(axis=0) for face in faces])
+        highs = np.array([face.vertices.max(axis=0) for face in faces])
+        extent = (highs - lows).max(axis=0)
+        cell_w = 1.15 * max(extent[0], extent[1] * tile[0] / tile[1])
+        cell_h = cell_w * tile[1] / tile[0]
+        below_title = np.array([0.0, -0.03 * cell_h, 0.0])
+        for index, actor in enumerate(scene.actors):
             row, column = divmod(index, columns)
             cell = np.array([column * cell_w, -row * cell_h, 0.0]) + below_title
             centre = (lows[index] + highs[index]) / 2 * np.array([1.0, 1.0, 0.0])
-            actor = add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
-            if actor.texture is not None:
-                # A tile shows a texture at a fraction of its size: unfiltered, it sparkles.
-                actor.texture.interpolate = True
-                actor.texture.mipmap = True
+            actor.SetPosition(*(cell - centre))
         middle = np.array([(columns - 1) * cell_w / 2, -(rows - 1) * cell_h / 2, 0.0])
-        plotter.enable_parallel_projection()
-        plotter.camera.focal_point = middle
-        plotter.camera.position = middle + np.array([0.0, 0.0, 10.0 * (extent.max() + 1.0)])
-        plotter.camera.up = (0.0, 1.0, 0.0)
-        plotter.camera.parallel_scale = rows * cell_h / 2
-        plotter.reset_camera_clipping_range()
-        image = plotter.screenshot(return_img=True)
+        scene.look_at(middle, 10.0 * (extent.max() + 1.0), rows * cell_h / 2)
+        image = scene.image()
     finally:
-        plotter.close()
-    return _draw_titles(np.ascontiguousarray(image[..., :3]), titles, columns, tile)
+        scene.close()
+    return _draw_titles(image, titles, columns, tile)
+
+
+class _CrowdScene:
+    """An off-screen VTK window of faces lit and shaded as pyvista's ``add_mesh(...,
+    smooth_shading=True, specular=0.1)`` under its light kit, without anti-aliasing.
+
+    The same pixels as pyvista's plotter (checked in tests/test_crowd.py), without importing
+    pyvista: its light kit's colours rounded to 8 bits as pyvista's lights hold them, point
+    normals from ``vtkPolyDataNormals`` as ``compute_normals`` makes them, Phong shading with a
+    white diffuse colour under the texture, and faces placed by their actors' positions.
+    """
+
+    def __init__(self, size: tuple[int, int]):
+        from vtkmodules import vtkRenderingOpenGL2  # noqa: F401  (the OpenGL window and mappers)
+        from vtkmodules.vtkRenderingCore import vtkLightKit, vtkRenderer, vtkRenderWindow
+
+        self.actors = []
+        self.renderer = vtkRenderer()
+        self.renderer.SetBackground(*(int(BACKGROUND[i : i + 2], 16) / 255 for i in (1, 3, 5)))
+        vtkLightKit().AddLightsToRenderer(self.renderer)
+        for light in self.renderer.GetLights():
+            for colour in ("Ambient", "Diffuse", "Specular"):
+                rgb = getattr(light, f"Get{colour}Color")()
+                getattr(light, f"Set{colour}Color")(*(round(255 * c) / 255 for c in rgb))
+        self.renderer.LightFollowCameraOn()
+        self.window = vtkRenderWindow()
+        self.window.SetOffScreenRendering(True)
+        self.window.SetMultiSamples(0)
+        self.window.AddRenderer(self.renderer)
+        self.window.SetSize(*size)
+
+    def add(self, face: facecore.Face) -> None:
+        """A face, at its own position until its actor is moved."""
+        from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+        from vtkmodules.vtkCommonCore import vtkPoints
+        from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
+        from vtkmodules.vtkFiltersCore import vtkPolyDataNormals
+        from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper, vtkTexture
+
+        points = vtkPoints()
+        points.SetData(numpy_to_vtk(np.ascontiguousarray(face.vertices, np.float64), deep=True))
+        triangles = np.ascontiguousarray(face.faces, np.int64)
+        cells = vtkCellArray()
+        cells.SetData(
+            numpy_to_vtkIdTypeArray(np.arange(0, triangles.size + 1, 3, dtype=np.int64), deep=True),
+            numpy_to_vtkIdTypeArray(triangles.ravel(), deep=True),
+        )
+        mesh = vtkPolyData()
+        mesh.SetPoints(points)
+        mesh.SetPolys(cells)
+        textured = face.texture is not None and face.uv is not None
+        if textured:
+            mesh.GetPointData().SetTCoords(numpy_to_vtk(np.ascontiguousarray(face.uv, np.float64), deep=True))
+        elif face.vertex_colors is not None:
+            colours = np.ascontiguousarray(np.asarray(face.vertex_colors, np.uint8)[:, :3])
+            mesh.GetPointData().SetScalars(numpy_to_vtk(colours, deep=True))
+        normals = vtkPolyDataNormals()
+        normals.SetInputData(mesh)
+        normals.ComputeCellNormalsOff()
+        normals.SplittingOff()
+        normals.Update()
+        mapper = vtkPolyDataMapper()
+        mapper.SetInputData(normals.GetOutput())
+        actor = vtkActor()
+        actor.SetMapper(mapper)
+        look = actor.GetProperty()
+        look.SetInterpolationToPhong()
+        look.SetAmbient(0.0)
+        look.SetDiffuse(1.0)
+        look.SetSpecular(0.1)
+        look.SetSpecularPower(100.0)
+        if textured:
+            mapper.ScalarVisibilityOff()
+            image = vtkImageData()
+            image.SetDimensions(face.texture.shape[1], face.texture.shape[0], 1)
+            rows = np.ascontiguousarray(face.texture[::-1, :, :3])  # VTK's first row is the bottom
+            image.GetPointData().SetScalars(numpy_to_vtk(rows.reshape(-1, 3), deep=True))
+            texture = vtkTexture()
+            texture.SetInputData(image)
+            texture.SetColorModeToDirectScalars()
+            # A tile shows a texture at a fraction of its size: unfiltered, it sparkles.
+            texture.InterpolateOn()
+            texture.MipmapOn()
+            actor.SetTexture(texture)
+            look.SetColor(1.0, 1.0, 1.0)
+        elif face.vertex_colors is not None:
+            # pyvista's default colour stays the specular one: highlights tinted light blue.
+            mapper.SetScalarModeToUsePointData()
+            mapper.InterpolateScalarsBeforeMappingOn()
+            look.SetColor(*(c / 255 for c in PYVISTA_DEFAULT_COLOUR))
+        else:
+            look.SetColor(*(c / 255 for c in facecore.texture.FLAT_SKIN))
+        self.renderer.AddActor(actor)
+        self.actors.append(actor)
+
+    def look_at(self, middle: np.ndarray, distance: float, half_height: float) -> None:
+        """Look down −z at ``middle`` with an orthographic camera ``half_height`` high."""
+        camera = self.renderer.GetActiveCamera()
+        camera.ParallelProjectionOn()
+        camera.SetFocalPoint(*middle)
+        camera.SetPosition(*(middle + np.array([0.0, 0.0, distance])))
+        camera.SetViewUp(0.0, 1.0, 0.0)
+        camera.SetParallelScale(half_height)
+        self.renderer.ResetCameraClippingRange()
+
+    def render(self) -> None:
+        self.window.Render()
+
+    def image(self) -> np.ndarray:
+        """The scene drawn, (H, W, 3) uint8, top row first."""
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+        from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
+
+        self.window.Render()
+        grab = vtkWindowToImageFilter()
+        grab.SetInput(self.window)
+        grab.SetInputBufferTypeToRGB()
+        grab.ReadFrontBufferOn()
+        grab.ShouldRerenderOff()
+        grab.Update()
+        width, height, _ = grab.GetOutput().GetDimensions()
+        pixels = vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
+        return np.ascontiguousarray(pixels.reshape(height, width, 3)[::-1])
+
+    def close(self) -> None:
+        self.window.Finalize()
 
 
 def save_png(image: np.ndarray, path: str | Path) -> Path:
@@ -139,6 +279,8 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
     OutputError
         The folder is missing or not writable, the path is a folder, or the write fails.
     """
+    from PIL import Image
+
     path = Path(path)
     facecore.meshio.check_output_path(path.with_suffix(".obj"))
     try:

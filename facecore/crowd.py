@@ -23,7 +23,7 @@ import os
 import shutil
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,7 +56,7 @@ PREVIEW_SIZE = 256
 """Texture size of the characters handed to the contact sheet (its tiles are smaller still)."""
 
 Progress = Callable[[float, str], None]
-SheetRenderer = Callable[[list, list], np.ndarray]
+SheetRenderer = Callable[[Sequence[Face], list[str]], np.ndarray]
 
 
 @functools.lru_cache(maxsize=1)
@@ -283,6 +283,11 @@ def _names(humans: list) -> list[str]:
     return names
 
 
+def _title(human) -> str:
+    """A character's title on the contact sheet."""
+    return human.name if isinstance(human, Path) else _label(human)
+
+
 def _label(human) -> str:
     if isinstance(human, Path):
         return str(human)
@@ -329,6 +334,8 @@ def _preview(face: Face):
 
 
 def _make_one(position: int):
+    """Make and export the character at ``position``: (position, files written, its preview or
+    None, when it was done on the system-wide monotonic clock)."""
     work = _WORK
     human = work.humans[position]
     style = work.style
@@ -341,7 +348,7 @@ def _make_one(position: int):
     written = save_obj(
         face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level, scale=work.scale
     )
-    return position, written, _preview(face) if work.preview else None
+    return position, written, _preview(face) if work.preview else None, time.monotonic()
 
 
 def _fork_is_safe() -> bool:
@@ -413,13 +420,15 @@ def _hand_out(connection, process, positions, busy: dict) -> None:
 
 
 def _run(count: int, workers: int, progress: Progress):
-    """Make every character; yields (position, written, preview) as they finish.
+    """Make every character; yields ``_make_one``'s (position, written, preview, done) as they finish.
 
     The first is made here, before any fork: it loads every numba kernel from its cache once
     (about a second) instead of once per worker, and the workers inherit them loaded. The workers
-    are forked processes, each fed a position at a time through its own pipe. Their sentinels are
-    watched beside the pipes, so a worker that dies (killed, for example for lack of memory) is a
-    ``WorkerError`` at once: a pool would replace it and wait for its character for ever.
+    are forked, and handed their first positions, before that first character is yielded, so
+    whatever the caller does with it (setting up the contact sheet) is done while they work.
+    Each is fed a position at a time through its own pipe. Their sentinels are watched beside the
+    pipes, so a worker that dies (killed, for example for lack of memory) is a ``WorkerError`` at
+    once: a pool would replace it and wait for its character for ever.
 
     Raises
     ------
@@ -429,8 +438,9 @@ def _run(count: int, workers: int, progress: Progress):
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):
-        yield _make_one(0)
+        first = _make_one(0)
         if workers == 1:
+            yield first
             for position in range(1, count):
                 yield _make_one(position)
             return
@@ -449,6 +459,7 @@ def _run(count: int, workers: int, progress: Progress):
             processes.append(process)
             connections.append(ours)
             _hand_out(ours, process, positions, busy)
+        yield first
         while busy:
             watched = {process.sentinel: connection for connection, (process, _) in busy.items()}
             ready = multiprocessing.connection.wait([*busy, *watched])
@@ -473,6 +484,49 @@ def _run(count: int, workers: int, progress: Progress):
             process.join()
         for connection in connections:
             connection.close()
+
+
+class _Characters(Sequence):
+    """A crowd's characters as they are made (from ``_run``): the files of each, when the last
+    was done, and, as a sequence, each one's preview as a Face for the contact sheet; reading one
+    not made yet waits for it, recording every other one finished meanwhile."""
+
+    def __init__(self, made, count: int, progress: Progress, style: CrowdStyle, previews: bool):
+        self._made, self._progress, self._style, self._previews = made, progress, style, previews
+        self.written: list[list[Path]] = [[] for _ in range(count)]
+        self._faces: list[Face | None] = [None] * count
+        self.done = 0
+        self.last = -math.inf  # when the last one was done (time.monotonic)
+
+    def __len__(self) -> int:
+        return len(self._faces)
+
+    def __getitem__(self, index: int) -> Face:
+        while self._faces[index] is None:
+            self._next()
+        return self._faces[index]
+
+    def wait(self, count: int) -> None:
+        """Until ``count`` characters are made."""
+        while self.done < count:
+            self._next()
+
+    def close(self) -> None:
+        """Stop the workers of a crowd that ends early (nothing when every character is made)."""
+        self._made.close()
+
+    def _next(self) -> None:
+        position, files, preview, done = next(self._made)
+        self.written[position] = files
+        if preview is not None:
+            self._faces[position] = _sheet_face(self._style, preview)
+        self.done += 1
+        self.last = max(self.last, done)
+        count = len(self)
+        message = f"{self.done}/{count} characters"
+        if self.done == count and self._previews:
+            message = "rendering the contact sheet"
+        self._progress(self.done / count, message)
 
 
 def make_crowd(
@@ -509,7 +563,10 @@ def make_crowd(
     progress : callable(fraction, message), optional
     sheet : callable(faces, titles) -> (H, W, 3) uint8, optional
         Renders the contact sheet from small copies of the characters (textures at
-        ``PREVIEW_SIZE``); the app passes its off-screen renderer.
+        ``PREVIEW_SIZE``); the app passes its off-screen renderer. It is called as soon as the
+        first character is made and the workers are at work, with a sequence of the characters
+        that fills as they are made (reading one waits for it): a renderer sets itself up
+        meanwhile, and reads them in any order.
     png_level : int
         zlib level of the character textures.
     units : {"m", "cm"}
@@ -558,17 +615,23 @@ def make_crowd(
         sweep_stale_parts(folder)  # staging folders of crowds that were killed
         staging = temporary_folder(folder)
         _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None, scale)
-        written: list[list[Path]] = [[] for _ in humans]
-        previews: list = [None] * len(humans)
-        started = time.perf_counter()
-        for done, (position, files, preview) in enumerate(_run(len(humans), workers, progress), start=1):
-            written[position], previews[position] = files, preview
-            progress(done / len(humans), f"{done}/{len(humans)} characters")
-        seconds = time.perf_counter() - started
-        staged = [path for files in written for path in files]
-        if sheet is not None:
-            progress(1.0, "rendering the contact sheet")
-            staged.append(_write_sheet(sheet, style, humans, previews, staging / f"{SHEET_NAME}.png"))
+        started = time.monotonic()
+        made = _Characters(
+            _run(len(humans), workers, progress), len(humans), progress, style, sheet is not None
+        )
+        try:
+            sheet_files = []
+            if sheet is not None:
+                made.wait(1)  # the first, made here: the workers are making the others
+                image = sheet(made, [_title(human) for human in humans])
+                sheet_files.append(staging / f"{SHEET_NAME}.png")
+                with atomic_file(sheet_files[0]) as stream:
+                    stream.write(png_bytes(image))
+            made.wait(len(humans))
+        finally:
+            made.close()
+        seconds = made.last - started
+        staged = [path for files in made.written for path in files] + sheet_files
         final = []
         for path in staged:
             os.replace(path, folder / path.name)
@@ -584,12 +647,14 @@ def make_crowd(
     finally:
         _WORK = None
     shutil.rmtree(staging, ignore_errors=True)
-    characters = tuple(folder / files[0].name for files in written)
+    characters = tuple(folder / files[0].name for files in made.written)
     sheet_path = folder / f"{SHEET_NAME}.png" if sheet is not None else None
     return CrowdResult(characters, tuple(final), sheet_path, seconds, workers)
 
 
-def _write_sheet(render: SheetRenderer, style: CrowdStyle, humans: list, previews: list, path: Path) -> Path:
+def _sheet_face(style: CrowdStyle, preview) -> Face:
+    """A character's preview (``_preview``) as a Face on its mesh, for the contact sheet."""
+    vertices, texture = preview
     if style.own_mesh is not None:
         mesh = style.own_mesh.mesh
         faces, uv, colours = mesh.faces, mesh.uv, mesh.vertex_colors
@@ -598,18 +663,10 @@ def _write_sheet(render: SheetRenderer, style: CrowdStyle, humans: list, preview
         faces, uv, colours = reference.faces, reference.uv, style.artistic.vertex_colors
         if style.artistic.uv is not None and style.texture is None:
             uv = style.artistic.uv
-    characters = [
-        Face(
-            vertices.astype(np.float64),
-            faces,
-            uv if texture is not None else None,
-            texture,
-            colours if texture is None else None,
-        )
-        for vertices, texture in previews
-    ]
-    titles = [_label(human) if not isinstance(human, Path) else human.name for human in humans]
-    image = render(characters, titles)
-    with atomic_file(path) as stream:
-        stream.write(png_bytes(image))
-    return path
+    return Face(
+        vertices.astype(np.float64),
+        faces,
+        uv if texture is not None else None,
+        texture,
+        colours if texture is None else None,
+    )
