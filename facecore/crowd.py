@@ -643,6 +643,9 @@ def make_crowd(
             shutil.rmtree(folder, ignore_errors=True)
         if isinstance(error, OSError):
             raise OutputError(f"cannot write ({error.strerror or error})", folder) from None
+        # A write error names where the file was to go, not the hidden staging folder.
+        if isinstance(error, OutputError) and error.path is not None and error.path.parent == staging:
+            raise OutputError(error.problem, folder / error.path.name) from None
         raise
     finally:
         _WORK = None

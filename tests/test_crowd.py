@@ -399,3 +399,19 @@ def test_a_killed_crowds_staging_folder_is_swept_by_the_next_crowd(model, cartoo
     os.utime(staging, (old, old))
     result = make_crowd(model, cartoon_style, 2, T, out, workers=1)
     assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in result.files)
+
+
+def test_a_write_error_names_the_output_not_the_staging_folder(model, cartoon_style, tmp_path, monkeypatch):
+    """A character that cannot be written (here: the disk full) is reported where it was to go."""
+    import facecore.crowd as crowd
+    from facecore.errors import OutputError
+
+    def full_disk(face, path, **options):
+        raise OutputError("cannot write (No space left on device)", path)
+
+    monkeypatch.setattr(crowd, "save_obj", full_disk)
+    out = tmp_path / "crowd"
+    with pytest.raises(OutputError) as caught:
+        make_crowd(model, cartoon_style, 2, T, out, workers=1)
+    assert caught.value.path.parent == out and ".part" not in str(caught.value)
+    assert not out.exists()
