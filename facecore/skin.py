@@ -106,13 +106,50 @@ def _blob(points: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
     return np.exp(-np.einsum("ij,ij->i", offset, offset) / (2 * radius**2))
 
 
+@numba.njit(cache=True, nogil=True)
+def _correlate_rows(source, weights):
+    """``scipy.ndimage.correlate1d(source, weights, axis=1, mode="reflect")`` of a symmetric
+    kernel of odd length, (rows, n) float64: each output is scipy's sum in scipy's order (the
+    centre, then each pair of taps from the farthest in), so equal to it bit for bit, with the
+    taps summed over a whole row at a time (which vectorises)."""
+    rows, n = source.shape
+    half = len(weights) // 2
+    out = np.empty((rows, n))
+    line = np.empty(n + 2 * half)
+    for r in range(rows):
+        # The row extended by half-sample reflection (d c b a | a b c d | d c b a).
+        line[half : half + n] = source[r]
+        for j in range(half):
+            for i in (half - 1 - j, half + n + j):
+                m = (i - half) % (2 * n)
+                line[i] = source[r, m if m < n else 2 * n - 1 - m]
+        row = out[r]
+        centre = line[half : half + n]
+        for i in range(n):
+            row[i] = centre[i] * weights[half]
+        for k in range(half, 0, -1):
+            left, right = line[half - k : half - k + n], line[half + k : half + k + n]
+            for i in range(n):
+                row[i] += (left[i] + right[i]) * weights[half - k]
+    return out
+
+
+def _gaussian_filter(image: np.ndarray, sigma: float) -> np.ndarray:
+    """``scipy.ndimage.gaussian_filter(image, sigma)`` of a 2-D float64 image, equal to it bit for
+    bit (its kernel, truncated at 4 sigma and normalised as it computes it, and its sums), in
+    about half its time and without importing scipy.ndimage: with the scipy.special it pulls in,
+    that import took 0.15–0.3 s of every crowd's first character (docs/crowd.md)."""
+    radius = int(4.0 * float(sigma) + 0.5)
+    taps = np.arange(-radius, radius + 1)
+    weights = np.exp(-0.5 / (sigma * sigma) * taps**2)
+    weights = np.ascontiguousarray((weights / weights.sum())[::-1])
+    along_columns = _correlate_rows(np.ascontiguousarray(np.asarray(image, np.float64).T), weights)
+    return _correlate_rows(np.ascontiguousarray(along_columns.T), weights)
+
+
 def _noise(texel_map: TexelMap, rng: np.random.Generator, scale_uv: float) -> np.ndarray:
     """Smooth unit-variance noise at a feature size of ``scale_uv`` (fraction of the UV tile)."""
-    import scipy.ndimage as ndi  # imported by what makes skins, not at every start
-
-    field = ndi.gaussian_filter(
-        rng.standard_normal((texel_map.size, texel_map.size)), scale_uv * texel_map.size
-    )
+    field = _gaussian_filter(rng.standard_normal((texel_map.size, texel_map.size)), scale_uv * texel_map.size)
     field = field.ravel()[texel_map.texels]
     return (field - field.mean()) / max(field.std(), 1e-12)
 
