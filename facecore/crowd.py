@@ -50,7 +50,8 @@ from .uvlayout import TEXTURE_SIZE, downsample, pad_outside
 
 CROWD_MODES = ("imprint", "ie")
 CHARACTER_PNG_LEVEL = 1
-"""zlib level of the characters' textures: the fastest that still compresses (docs/crowd.md)."""
+"""zlib level of the characters' textures and the contact sheet: the fastest that still compresses
+(docs/crowd.md)."""
 SHEET_NAME = "contact-sheet"
 PREVIEW_SIZE = 256
 """Texture size of the characters handed to the contact sheet (its tiles are smaller still)."""
@@ -568,7 +569,8 @@ def make_crowd(
         that fills as they are made (reading one waits for it): a renderer sets itself up
         meanwhile, and reads them in any order.
     png_level : int
-        zlib level of the character textures.
+        zlib level of the character textures and the contact sheet (written after the last
+        character, where level 6 took 76 ms for 20 characters and level 1 10 ms).
     units : {"m", "cm"}
         Units of characters in the reference topology (``frames.export_scale``); characters on
         the artist's own mesh keep the artist's own units and frame.
@@ -626,7 +628,7 @@ def make_crowd(
                 image = sheet(made, [_title(human) for human in humans])
                 sheet_files.append(staging / f"{SHEET_NAME}.png")
                 with atomic_file(sheet_files[0]) as stream:
-                    stream.write(png_bytes(image))
+                    stream.write(png_bytes(image, png_level))
             made.wait(len(humans))
         finally:
             made.close()

@@ -8,6 +8,7 @@ per-update work is one fused kernel (``rotations.imprint_gradients``).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .gradients import GeometryFeatures
@@ -43,12 +44,23 @@ def imprint_gains(reference, average: np.ndarray, gain: float = IMPRINT_GAIN) ->
     marks = average[reference.landmarks]
     eyes = [marks[36:42].mean(axis=0), marks[42:48].mean(axis=0)]
     interocular = np.linalg.norm(eyes[0] - eyes[1])
-    centres = average[reference.faces].mean(axis=1)
-    inner = marks[INNER_FACE_LANDMARKS]
-    nearest = np.full(len(centres), np.inf)
-    for mark in inner:
-        np.minimum(nearest, np.linalg.norm(centres - mark, axis=1), out=nearest)
+    nearest = _nearest_distances(average[reference.faces].mean(axis=1), marks[INNER_FACE_LANDMARKS])
     return 1.0 + gain * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_distances(points, marks):
+    """Distance (n,) from each point (n, 3) to the nearest of ``marks`` (m, 3): the minimum over
+    the marks of ``np.linalg.norm(points - mark, axis=1)``, bit for bit (the same sum of squares,
+    and the square root of the least is the least root), in 5 ms instead of 50."""
+    out = np.empty(len(points))
+    for i in range(len(points)):
+        best = np.inf
+        for m in range(len(marks)):
+            d0, d1, d2 = points[i, 0] - marks[m, 0], points[i, 1] - marks[m, 1], points[i, 2] - marks[m, 2]
+            best = min(best, d0 * d0 + d1 * d1 + d2 * d2)
+        out[i] = np.sqrt(best)
+    return out
 
 
 class ImprintStyle:
