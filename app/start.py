@@ -12,7 +12,7 @@ from .window import EmbodyWindow  # isort: skip  (before Qt: see window.py)
 import facecore  # isort: skip
 from facecore.errors import CancelledError  # isort: skip
 from facecore.prepare import prepare_file  # isort: skip
-from PySide6 import QtGui, QtWidgets  # isort: skip
+from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
 APPLICATION = "embody"
 
@@ -80,10 +80,20 @@ def run_until_closed() -> int:
     return QtWidgets.QApplication.instance().exec()
 
 
-def _grab(window: QtWidgets.QWidget) -> np.ndarray:
+def window_pixels(window: EmbodyWindow) -> np.ndarray:
+    """The window as shown, (h, w, 3) uint8: Qt's grab of its widgets with each viewport's frame
+    laid in (VTK draws those into their own native windows, which a grab cannot read)."""
     image = window.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
     pixels = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
-    return pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
+    pixels = pixels[:, : image.width() * 3].reshape(image.height(), image.width(), 3).copy()
+    scale = image.devicePixelRatio()
+    for view in window.views:
+        frame = view.image()
+        corner = view.mapTo(window, QtCore.QPoint(0, 0))
+        top, left = round(corner.y() * scale), round(corner.x() * scale)
+        height, width = pixels[top : top + frame.shape[0], left : left + frame.shape[1]].shape[:2]
+        pixels[top : top + height, left : left + width] = frame[:height, :width]
+    return pixels
 
 
 def screenshot(
@@ -103,9 +113,7 @@ def screenshot(
     try:
         for _ in range(10):
             app.processEvents()
-        for view in window.views:
-            view.render()
-        rgb = _grab(window)
+        rgb = window_pixels(window)
     finally:
         window.close()
     return save_png(rgb, path)

@@ -1,9 +1,13 @@
 """A viewport showing one face mesh, updated in place.
 
-Software rendering (Mesa llvmpipe) is most of the latency of a slider update, so a viewport is
-made without multisampling and without pyvistaqt's 5 Hz re-render, and an update writes into the
-existing VTK point, normal and texture arrays instead of replacing them (assigning new arrays
-leaves stale views and costs a new texture object per event).
+A viewport is VTK's own Qt widget in its native window: VTK renders into it and presents the
+frame itself, so Qt never composes OpenGL. pyvistaqt's widget renders into a framebuffer that Qt
+then composes, with the whole window, in OpenGL: in software (Mesa llvmpipe) that composition
+cost 12-20 ms after every render, and a label repainted alone cost as much. Here Qt paints only
+its own widgets, in raster. The scene is built from VTK directly rather than through pyvista's
+plotter, whose import (with matplotlib, which pyvista's plotting loads) was a second of opening
+the window. Nothing is multisampled, nothing re-renders on a timer, and an update writes into the
+existing VTK point, normal and texture arrays instead of replacing them.
 """
 
 from __future__ import annotations
@@ -12,25 +16,49 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyvista as pv
-from PySide6 import QtCore, QtWidgets
-from pyvistaqt import QtInteractor
-from vtkmodules.util.numpy_support import numpy_to_vtk
-from vtkmodules.vtkCommonDataModel import vtkImageData
-from vtkmodules.vtkRenderingCore import vtkCellPicker, vtkCoordinate, vtkTexture
+from vtkmodules import vtkInteractionStyle, vtkRenderingOpenGL2  # noqa: F401  (the OpenGL classes)
+from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkPoints, vtkUnsignedCharArray
+from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
+from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
+from vtkmodules.vtkRenderingCore import (
+    vtkActor,
+    vtkCellPicker,
+    vtkCoordinate,
+    vtkLight,
+    vtkPolyDataMapper,
+    vtkRenderer,
+    vtkTexture,
+)
 
 import facecore
 from facecore.gradients import VertexNormals
 from facecore.meshio import MESH_SUFFIXES
 
+from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor  # isort: skip  (Qt last)
+from PySide6 import QtCore, QtWidgets  # isort: skip
+
 SKIN = "#d9a88c"
 BACKGROUND = "#2b2d31"
 
 
-def polydata(vertices: np.ndarray, faces: np.ndarray) -> pv.PolyData:
-    """A pyvista triangle mesh of ``vertices`` (n, 3) and ``faces`` (m, 3)."""
-    cells = np.hstack([np.full((len(faces), 1), 3, np.int64), faces]).ravel()
-    return pv.PolyData(np.array(vertices, np.float64), cells)
+def rgb(color: str) -> tuple[float, float, float]:
+    """A ``#rrggbb`` colour as three floats in [0, 1]."""
+    return tuple(int(color[i : i + 2], 16) / 255 for i in (1, 3, 5))
+
+
+def polydata(vertices: np.ndarray, faces: np.ndarray) -> vtkPolyData:
+    """A VTK triangle mesh of ``vertices`` (n, 3) and ``faces`` (m, 3), its points in float64."""
+    faces = np.asarray(faces, np.int64)
+    points = vtkPoints()
+    points.SetData(numpy_to_vtk(np.array(vertices, np.float64), deep=1))
+    cells = vtkCellArray()
+    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
+    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=1), numpy_to_vtkIdTypeArray(faces.ravel(), deep=1))
+    mesh = vtkPolyData()
+    mesh.SetPoints(points)
+    mesh.SetPolys(cells)
+    return mesh
 
 
 def dropped_mesh_path(mime: QtCore.QMimeData) -> str | None:
@@ -50,15 +78,33 @@ def titled(view: FaceView, parent) -> QtWidgets.QWidget:
     label = QtWidgets.QLabel(view.title, box)
     label.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
     layout.addWidget(label)
-    layout.addWidget(view.interactor, 1)
+    layout.addWidget(view, 1)
     return box
 
 
-class FaceView(QtInteractor):
+class Interactor:
+    """A view's VTK interactor, with the two names the landmark picker uses."""
+
+    def __init__(self, interactor):
+        self.interactor = interactor
+
+    def add_observer(self, event: str, callback) -> int:
+        """Call ``callback`` on ``event``, also while the interactor style holds the focus (it
+        does from a button press to its release, and would keep the release from us)."""
+        tag = self.interactor.AddObserver(event, callback)
+        self.interactor.GetCommand(tag).PassiveObserverOn()
+        return tag
+
+
+class FaceView(QVTKRenderWindowInteractor):
     """One viewport showing one face mesh, front view, lit; optionally a drop target for mesh files.
 
     Attributes
     ----------
+    points : (n, 3) float64 array
+        The shown mesh's positions, a view of its VTK points.
+    texture_buffer : (h, w, 3) uint8 array or None
+        The shown texture, bottom row first (as VTK reads it).
     timings : dict of str to float
         Seconds spent by the last ``update_face`` writing the arrays (``upload``) and rendering.
     """
@@ -66,17 +112,33 @@ class FaceView(QtInteractor):
     dropped = QtCore.Signal(str)
 
     def __init__(self, parent, title: str, accepts_drops: bool = False):
-        super().__init__(parent, auto_update=False, multi_samples=0)
-        self.set_background(BACKGROUND)
-        # Two lights, not pyvista's five-light kit: every light is a term in llvmpipe's fragment
-        # shader, and the kit made a render of the result viewport 16 ms against 11 ms.
-        self.remove_all_lights()
-        self.add_light(pv.Light(light_type="headlight", intensity=0.7))
-        self.add_light(pv.Light(position=(-1.0, 1.2, 1.0), light_type="camera light", intensity=0.45))
+        super().__init__(parent)
         self.title = title
-        self.mesh: pv.PolyData | None = None
+        self.ren_win = self.GetRenderWindow()
+        self.ren_win.SetMultiSamples(0)
+        self.renderer = vtkRenderer()
+        self.renderer.SetBackground(*rgb(BACKGROUND))
+        # Two lights, not a five-light kit: every light is a term in llvmpipe's fragment shader,
+        # and the kit made a render of the result viewport 16 ms against 11 ms.
+        self.renderer.AutomaticLightCreationOff()
+        for kind, intensity, position in (("Headlight", 0.7, None), ("CameraLight", 0.45, (-1.0, 1.2, 1.0))):
+            light = vtkLight()
+            getattr(light, f"SetLightTypeTo{kind}")()
+            light.SetIntensity(intensity)
+            if position is not None:
+                light.SetPosition(position)
+            self.renderer.AddLight(light)
+        self.ren_win.AddRenderer(self.renderer)
+        self.iren = Interactor(self._Iren)
+        self.style = vtkInteractorStyleTrackballCamera()  # it fires InteractionEvent as the camera moves
+        self._Iren.SetInteractorStyle(self.style)
+        self._Iren.Initialize()
+        self.mesh: vtkPolyData | None = None
+        self.points: np.ndarray | None = None
         self.texture_buffer: np.ndarray | None = None
         self._normals: VertexNormals | None = None
+        self._actors: dict[str, vtkActor] = {}
+        self._closed = False
         self.timings = {"upload": 0.0, "render": 0.0}
         self.setAcceptDrops(accepts_drops)
 
@@ -96,23 +158,60 @@ class FaceView(QtInteractor):
             self.dropped.emit(path)
 
     def show_face(self, face: facecore.Face) -> None:
-        """Show a face (replacing the one shown; ``clear()`` would also remove the lights)."""
+        """Show a face, replacing the one shown."""
         self.mesh = polydata(face.vertices, face.faces)
+        self.points = vtk_to_numpy(self.mesh.GetPoints().GetData())
         self._normals = VertexNormals(np.asarray(face.faces), len(face.vertices))
-        self.mesh.point_data["Normals"] = self._normals(face.vertices)
-        self.mesh.point_data.active_normals_name = "Normals"
+        normals = numpy_to_vtk(self._normals(face.vertices), deep=1)
+        normals.SetName("Normals")
+        self.mesh.GetPointData().SetNormals(normals)
+        self._normal_values = vtk_to_numpy(normals)
         self.texture_buffer = None
+        actor = self.add_mesh(self.mesh, SKIN, "face")
+        prop = actor.GetProperty()
+        prop.SetSpecular(0.15)
         if face.texture is not None and face.uv is not None:
-            self.mesh.active_texture_coordinates = np.asarray(face.uv, np.float64)
-            actor = self.add_mesh(
-                self.mesh, texture=self._owned_texture(face.texture), specular=0.1, name="face"
-            )
+            uv = numpy_to_vtk(np.asarray(face.uv, np.float64), deep=1)
+            uv.SetName("Texture Coordinates")
+            self.mesh.GetPointData().SetTCoords(uv)
+            actor.SetTexture(self._owned_texture(face.texture))
+            prop.SetColor(1.0, 1.0, 1.0)
+            prop.SetSpecular(0.1)
         elif face.vertex_colors is not None:
-            self.mesh.point_data["colors"] = np.asarray(face.vertex_colors, np.uint8)[:, :3]
-            actor = self.add_mesh(self.mesh, scalars="colors", rgb=True, specular=0.1, name="face")
-        else:
-            actor = self.add_mesh(self.mesh, color=SKIN, specular=0.15, name="face")
-        actor.prop.interpolation = "gouraud"  # with our own normals, updated in place
+            colors = numpy_to_vtk(
+                np.ascontiguousarray(np.asarray(face.vertex_colors, np.uint8)[:, :3]), deep=1
+            )
+            colors.SetName("colors")
+            self.mesh.GetPointData().AddArray(colors)
+            mapper = actor.GetMapper()
+            mapper.ScalarVisibilityOn()
+            mapper.SetScalarModeToUsePointFieldData()
+            mapper.SelectColorArray("colors")
+            mapper.SetColorModeToDirectScalars()
+            prop.SetColor(1.0, 1.0, 1.0)
+            prop.SetSpecular(0.1)
+        prop.SetInterpolationToGouraud()  # with our own normals, updated in place
+
+    def add_mesh(self, mesh: vtkPolyData, color: str, name: str, pickable: bool = True) -> vtkActor:
+        """Show ``mesh`` in ``color`` as the actor ``name``, replacing any actor of that name."""
+        self.remove_actor(name)
+        mapper = vtkPolyDataMapper()
+        mapper.SetInputData(mesh)
+        mapper.ScalarVisibilityOff()
+        actor = vtkActor()
+        actor.SetMapper(mapper)
+        actor.SetPickable(pickable)
+        prop = actor.GetProperty()
+        prop.SetColor(*rgb(color))
+        prop.SetSpecularPower(100.0)
+        self.renderer.AddActor(actor)
+        self._actors[name] = actor
+        return actor
+
+    def remove_actor(self, name: str) -> None:
+        actor = self._actors.pop(name, None)
+        if actor is not None:
+            self.renderer.RemoveActor(actor)
 
     def _owned_texture(self, image: np.ndarray) -> vtkTexture:
         """A VTK texture reading a buffer of ours (bottom-up rows, as VTK wants), so an update is a copy."""
@@ -132,8 +231,8 @@ class FaceView(QtInteractor):
         the existing VTK arrays, then re-render."""
         started = time.perf_counter()
         if vertices is not None:
-            self.mesh.points[:] = vertices
-            self.mesh.point_data["Normals"][:] = self._normals(vertices)
+            self.points[:] = vertices
+            self._normal_values[:] = self._normals(vertices)
             self.mesh.GetPoints().Modified()
             self.mesh.GetPointData().GetNormals().Modified()
             self.mesh.Modified()
@@ -144,6 +243,28 @@ class FaceView(QtInteractor):
         written = time.perf_counter()
         self.render()
         self.timings = {"upload": written - started, "render": time.perf_counter() - written}
+
+    def render(self) -> None:
+        """Render now (VTK presents the frame in the viewport's window itself)."""
+        if not self._closed:
+            self.ren_win.Render()
+
+    def paintEvent(self, event) -> None:
+        self.render()  # an expose; never after close, when the render window is gone
+
+    def view_xy(self) -> None:
+        """Look down the z axis at the middle of what is shown, y up."""
+        bounds = self.renderer.ComputeVisiblePropBounds()
+        middle = np.array([bounds[0] + bounds[1], bounds[2] + bounds[3], bounds[4] + bounds[5]]) / 2
+        camera = self.renderer.GetActiveCamera()
+        camera.SetFocalPoint(*middle)
+        camera.SetPosition(*(middle + (0.0, 0.0, 1.0)))
+        camera.SetViewUp(0.0, 1.0, 0.0)
+        self.reset_camera()
+
+    def reset_camera(self) -> None:
+        """Keep the view direction and frame everything shown."""
+        self.renderer.ResetCamera()
 
     def pick_surface(self, x: int, y: int) -> np.ndarray | None:
         """The surface point of the shown mesh under display position (x, y) (VTK's bottom-up pixels)."""
@@ -160,3 +281,20 @@ class FaceView(QtInteractor):
         coordinate.SetValue(*map(float, point))
         x, y = coordinate.GetComputedDoubleDisplayValue(self.renderer)
         return x, y
+
+    def image(self) -> np.ndarray:
+        """What the viewport shows, (h, w, 3) uint8, top row first, rendered now.
+
+        A grab of the Qt window cannot see it: VTK draws into the native window, not into Qt."""
+        self.render()
+        width, height = self.ren_win.GetSize()
+        pixels = vtkUnsignedCharArray()
+        self.ren_win.GetPixelData(0, 0, width - 1, height - 1, 0, pixels, 0)
+        return vtk_to_numpy(pixels).reshape(height, width, 3)[::-1].copy()
+
+    def close(self) -> bool:
+        """Release the OpenGL window before Qt destroys the native one; safe to call twice."""
+        if not self._closed:
+            self._closed = True
+            self.Finalize()
+        return super().close()

@@ -15,18 +15,17 @@ from typing import TYPE_CHECKING
 
 # Everything big is imported before Qt on purpose: once PySide6 is loaded it reads the source of
 # every module imported after it (its __feature__ check), which cost about a second at start.
-# pyvista loads its plotting package (and matplotlib) lazily, so it is named here.
+# The views bring VTK and then Qt.
 import facecore  # isort: skip
-import pyvista.plotting  # noqa: F401  isort: skip
 from facecore.blend import MODE_LABELS  # isort: skip
 from facecore.errors import CancelledError  # isort: skip
+from .views import FaceView, titled  # isort: skip
 from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
 from .files import FileActions
 from .recent import RecentFiles
 from .state import Loaded, WindowState
 from .tasks import BackgroundTask
-from .views import FaceView, titled
 
 if TYPE_CHECKING:
     from .picker import LandmarkPicker
@@ -155,7 +154,7 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         self.result_view.reset_camera()
         camera.Zoom(1.25)
         for view in self.views:
-            view.iren.add_observer("InteractionEvent", lambda *_, source=view: self._render_others(source))
+            view.style.AddObserver("InteractionEvent", lambda *_, source=view: self._render_others(source))
             view.render()
 
     def _render_others(self, source) -> None:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("pyvistaqt")
+pytest.importorskip("PySide6")
 
 from embody.window import SLIDER_STEPS, EmbodyWindow
 
@@ -25,16 +25,15 @@ def window(qtbot, model, demo, settings):
     yield win
     win.close()
     assert not win.busy
+    assert all(view._closed for view in win.views), "a viewport's render window outlived the window"
 
 
 @pytest.fixture(autouse=True)
-def no_plotters_left_behind():
-    """Every test closes what it opened: no live plotter, no visible window afterwards."""
+def no_windows_left_behind():
+    """Every test closes what it opened: no visible window afterwards."""
     from PySide6 import QtWidgets
-    from pyvista.plotting.plotter import _ALL_PLOTTERS
 
     yield
-    assert not _ALL_PLOTTERS, f"plotters left open: {list(_ALL_PLOTTERS)}"
     visible = [
         w for w in QtWidgets.QApplication.topLevelWidgets() if w.isVisible() and isinstance(w, EmbodyWindow)
     ]
@@ -53,32 +52,71 @@ def test_window_has_three_viewports_and_a_slider(window):
 
 def test_moving_the_slider_changes_only_the_result(window, qtbot, demo):
     _human, artistic = demo
-    before = np.array(window.result_view.mesh.points)
+    before = np.array(window.result_view.points)
     texture_before = window.result_view.texture_buffer.copy()
-    human_before = np.array(window.human_view.mesh.points)
+    human_before = np.array(window.human_view.points)
     window.slider.setValue(0)
     qtbot.waitUntil(lambda: window._pending is None)
-    after = np.array(window.result_view.mesh.points)
+    after = np.array(window.result_view.points)
     assert np.abs(after - before).max() > 0.05
     assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.0))
     assert np.array_equal(window.artistic_view.texture_buffer[::-1], artistic.texture)
     assert np.allclose(after, window.blend.vertices_at(0.0))
-    assert np.array_equal(np.array(window.human_view.mesh.points), human_before)
-    assert np.allclose(window.artistic_view.mesh.points, artistic.vertices)
+    assert np.array_equal(np.array(window.human_view.points), human_before)
+    assert np.allclose(window.artistic_view.points, artistic.vertices)
     assert not np.array_equal(window.result_view.texture_buffer, texture_before)
     assert "inner face 100 %, outline 100 %" in window.statusBar().currentMessage()
 
 
 def test_window_renders_the_faces(window, qtbot):
-    window.result_view.render()
-    image = window.grab().toImage()
-    pixels = np.array(
-        [
-            [image.pixelColor(x, y).red() for x in range(0, image.width(), 8)]
-            for y in range(0, image.height(), 8)
-        ]
-    )
-    assert pixels.std() > 10
+    from embody.start import window_pixels
+
+    for view in window.views:
+        frame = view.image()
+        assert frame[..., 0].std() > 10, f"the {view.title} viewport is blank"
+    assert window_pixels(window)[::8, ::8, 0].std() > 10
+
+
+def test_turning_one_view_turns_and_redraws_them_all(window, qtbot):
+    """The views share one camera; a drag in one re-renders the other two."""
+    from PySide6 import QtCore
+
+    rendered = []
+    for view in window.views:
+        view.ren_win.AddObserver("EndEvent", lambda *_, view=view: rendered.append(view))
+    camera = window.result_view.renderer.GetActiveCamera()
+    before = camera.GetPosition()
+    view = window.human_view
+    middle = QtCore.QPoint(view.width() // 2, view.height() // 2)
+    qtbot.mousePress(view, QtCore.Qt.MouseButton.LeftButton, pos=middle)
+    qtbot.mouseMove(view, middle + QtCore.QPoint(60, 0))
+    qtbot.mouseRelease(view, QtCore.Qt.MouseButton.LeftButton, pos=middle + QtCore.QPoint(60, 0))
+    assert camera.GetPosition() != before
+    assert all(v.renderer.GetActiveCamera() is camera for v in window.views)
+    assert {window.result_view, window.artistic_view} <= set(rendered)
+
+
+def test_what_the_screen_shows_is_what_the_window_renders(window, qtbot):
+    """VTK presents each viewport in its own native window: the X screen shows those frames, and
+    ``window_pixels`` (the screenshot) is the same picture."""
+    import time
+
+    from PySide6 import QtGui, QtWidgets
+
+    from embody.start import window_pixels
+
+    window.slider.setValue(300)
+    for _ in range(10):
+        QtWidgets.QApplication.processEvents()
+        time.sleep(0.02)
+    ours = window_pixels(window)
+    image = window.screen().grabWindow(0).toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    screen = np.frombuffer(image.constBits(), np.uint8).reshape(image.height(), image.bytesPerLine())
+    screen = screen[:, : image.width() * 3].reshape(image.height(), image.width(), 3)
+    box = window.geometry()
+    shown = screen[box.y() : box.y() + box.height(), box.x() : box.x() + box.width()]
+    assert shown.shape == ours.shape
+    assert np.array_equal(shown, ours)
 
 
 @pytest.mark.slow
@@ -126,7 +164,7 @@ def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_fil
         f"sys.argv = ['embody', '--model', {str(model_file)!r}, '--time-open']\n"
         "code = entry()\n"
         "import gc\n"
-        "later = ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'skimage.transform', 'cffi', 'embody.picker')\n"
+        "later = ('trimesh', 'scipy.spatial', 'scipy.ndimage', 'skimage.transform', 'cffi', 'embody.picker', 'pyvista', 'pyvistaqt', 'matplotlib')\n"
         "print('later', sorted(m for m in later if m in sys.modules))\n"
         "print('gc', gc.isenabled(), gc.get_freeze_count() > 100_000)\n"
         "sys.exit(code)\n"
@@ -136,8 +174,9 @@ def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_fil
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env
     )
     assert result.returncode == 0, result.stderr
-    # Qt keeps its caches under the application's name, not the script's ("-c" here)
-    assert {path.name for path in (tmp_path / "cache").iterdir()} <= {"embody"}
+    # Qt keeps its caches under the application's name, not the script's ("-c" here); Mesa keeps
+    # the shaders it compiled for VTK's windows under its own
+    assert {path.name for path in (tmp_path / "cache").iterdir()} <= {"embody", "mesa_shader_cache"}
     lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
     assert 0 < float(lines["window-open-seconds"]) < 300
     assert lines["later"] == "[]"
@@ -150,13 +189,13 @@ def test_opening_a_corrupt_file_shows_an_error_and_keeps_the_face(window, tmp_pa
     shown = []
     monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
     (tmp_path / "broken.obj").write_text("v 0 0 0\nf 1 2 3 4\n")
-    before = np.array(window.human_view.mesh.points)
+    before = np.array(window.human_view.points)
     monkeypatch.setattr(
         QtWidgets.QFileDialog, "getOpenFileName", lambda *a, **k: (str(tmp_path / "broken.obj"), "")
     )
     assert window.open_face("human") is False
     assert shown and "broken.obj" in shown[0]
-    assert np.array_equal(np.array(window.human_view.mesh.points), before)
+    assert np.array_equal(np.array(window.human_view.points), before)
 
 
 def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, monkeypatch, demo, reference):
@@ -174,7 +213,7 @@ def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, 
     )
     assert window.open_face("human") is True
     wait_loaded(window, qtbot)
-    assert np.allclose(window.human_view.mesh.points, other.vertices, atol=1e-6)
+    assert np.allclose(window.human_view.points, other.vertices, atol=1e-6)
     monkeypatch.setattr(
         QtWidgets.QFileDialog, "getSaveFileName", lambda *a, **k: (str(tmp_path / "out.obj"), "")
     )
@@ -207,11 +246,11 @@ def test_the_imprint_is_the_first_mode_and_the_default(window):
 def test_mode_switch_changes_the_result(window, qtbot):
     window.slider.setValue(300)
     qtbot.waitUntil(lambda: window._pending is None)
-    engineered = np.array(window.result_view.mesh.points)
+    engineered = np.array(window.result_view.points)
     choose_mode(window, "linear", qtbot)
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.blend.mode == "linear"
-    assert np.abs(np.array(window.result_view.mesh.points) - engineered).max() > 0.01
+    assert np.abs(np.array(window.result_view.points) - engineered).max() > 0.01
 
 
 def test_save_session_then_reopen_gives_the_same_result(
@@ -229,7 +268,7 @@ def test_save_session_then_reopen_gives_the_same_result(
     choose_mode(window, "transfer", qtbot)
     window.slider.setValue(321)
     qtbot.waitUntil(lambda: window._pending is None)
-    expected = np.array(window.result_view.mesh.points)
+    expected = np.array(window.result_view.points)
     saved = window.save_session(str(tmp_path / "work.embody.json"))
     assert saved.exists()
 
@@ -242,8 +281,8 @@ def test_save_session_then_reopen_gives_the_same_result(
         wait_loaded(fresh, qtbot)
         assert fresh.threshold == pytest.approx(0.321)
         assert fresh.mode == "transfer" and fresh.mode_box.currentData() == "transfer"
-        assert np.allclose(np.array(fresh.human_view.mesh.points), other.vertices, atol=1e-5)
-        assert np.allclose(np.array(fresh.result_view.mesh.points), expected, atol=1e-6)
+        assert np.allclose(np.array(fresh.human_view.points), other.vertices, atol=1e-5)
+        assert np.allclose(np.array(fresh.result_view.points), expected, atol=1e-6)
     finally:
         fresh.close()
 
@@ -254,14 +293,14 @@ def test_a_corrupt_session_shows_an_error_and_changes_nothing(window, tmp_path, 
     shown = []
     monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
     (tmp_path / "bad.embody.json").write_text('{"embody_session": 1, "threshold": 7}')
-    before = np.array(window.result_view.mesh.points)
+    before = np.array(window.result_view.points)
     assert window.open_session(str(tmp_path / "bad.embody.json")) is False
     assert shown and "bad.embody.json" in shown[0] and "threshold" in shown[0]
-    assert np.array_equal(np.array(window.result_view.mesh.points), before)
+    assert np.array_equal(np.array(window.result_view.points), before)
 
 
 def test_undo_and_redo_slider_and_mode_changes(window, qtbot):
-    start = np.array(window.result_view.mesh.points)
+    start = np.array(window.result_view.points)
     window.slider.setValue(100)
     choose_mode(window, "linear", qtbot)
     qtbot.waitUntil(lambda: window._pending is None)
@@ -274,7 +313,7 @@ def test_undo_and_redo_slider_and_mode_changes(window, qtbot):
     window.undo_action.trigger()
     qtbot.waitUntil(lambda: window._pending is None)
     assert window.threshold == pytest.approx(0.5)
-    assert np.allclose(np.array(window.result_view.mesh.points), start, atol=1e-9)
+    assert np.allclose(np.array(window.result_view.points), start, atol=1e-9)
     assert not window.undo_action.isEnabled()
     window.redo_action.trigger()
     window.redo_action.trigger()
@@ -317,7 +356,7 @@ def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(
     )
     window.human_view.dropEvent(drop)
     wait_loaded(window, qtbot)
-    assert np.allclose(np.array(window.human_view.mesh.points), other.vertices, atol=1e-6)
+    assert np.allclose(np.array(window.human_view.points), other.vertices, atol=1e-6)
     assert window.recent.entries()[0] == ("human", str((tmp_path / "seven.obj").resolve()))
     assert window.recent_menu.actions()[0].text().startswith("seven.obj")
 
@@ -329,20 +368,18 @@ def test_an_own_topology_face_registers_in_the_background(window, qtbot):
     assert window.busy
     wait_loaded(window, qtbot, timeout=120_000)
     assert window.blend.own_mesh is not None
-    assert len(window.result_view.mesh.points) == len(
-        window.state.faces["artistic"].registration.source.vertices
-    )
+    assert len(window.result_view.points) == len(window.state.faces["artistic"].registration.source.vertices)
     assert window.state.sources["artistic"].landmarks is not None
 
 
 def test_cancelling_a_registration_keeps_what_was_loaded(window, qtbot):
     from facecore.demo import demo_mesh_path
 
-    before = np.array(window.artistic_view.mesh.points)
+    before = np.array(window.artistic_view.points)
     assert window.open_face("artistic", str(demo_mesh_path("alien")))
     window.cancel_loading()
     wait_loaded(window, qtbot, timeout=120_000)
-    assert np.array_equal(np.array(window.artistic_view.mesh.points), before)
+    assert np.array_equal(np.array(window.artistic_view.points), before)
     assert "cancelled" in window.statusBar().currentMessage()
 
 
@@ -401,7 +438,7 @@ def test_a_drag_previews_the_geometry_and_the_release_brings_the_texture(window,
     window.slider.setSliderDown(True)
     window.slider.setValue(50)
     qtbot.waitUntil(lambda: window._pending is None)
-    assert np.allclose(np.array(window.result_view.mesh.points), window.blend.vertices_at(0.05))
+    assert np.allclose(np.array(window.result_view.points), window.blend.vertices_at(0.05))
     assert np.array_equal(window.result_view.texture_buffer, texture_before)
     window.slider.setSliderDown(False)
     window.slider.sliderReleased.emit()
