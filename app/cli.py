@@ -63,7 +63,7 @@ def _command_build_model(args) -> int:
         model = load_model(n_faces=args.faces, faces_dir=args.source, progress=bar, rebuild=True)
     finally:
         bar.close()
-    target = save_model(model, args.output) if args.output else cache_path(model.key)
+    target = save_model(model, args.output) if args.output else cache_path(model.key, model.source)
     print(f"built a model of {model.n_faces} faces ({model.source}) -> {target}")
     return 0
 

@@ -65,8 +65,9 @@ STORAGE = {"basis": np.float16, "mean": np.float32, "images": np.float16}
 geometry and the texture images in half precision, the geometry means in single. Measured
 against the single-precision model of the same faces: vertices within 4e-5 cm (of a 38 cm face),
 texture bytes within one level, 0.1 % of them off (docs/benchmarks.md)."""
-CACHE_NAME = re.compile(r"^model-v(\d+)-([0-9a-f]{20})\.npz$")
-"""The names of cache files (``cache_path``): the format version and the key's first 20 digits."""
+CACHE_NAME = re.compile(r"^model-v(?P<format>\d+)-(?:(?P<source>[0-9a-f]{8})-)?(?P<key>[0-9a-f]{20})\.npz$")
+"""The names of cache files (``cache_path``): the format version, a digest of the model's source
+(what it is made of; absent in names before it) and the key's first 20 digits."""
 
 Progress = Callable[[float, str], None]
 
@@ -183,6 +184,13 @@ WEIGHTINGS = ("area", "uniform")
 TURNED_OVER_HANDLING = ("repair", "keep")
 
 
+def _source(n_faces: int, seed: int, faces_dir=None) -> str:
+    """What a model is made of, in words (its ``source``): the humans, not the code's constants."""
+    if faces_dir is None:
+        return f"{n_faces} humans sampled from the ICT identity model (seed {seed})"
+    return f"{n_faces} faces from {Path(faces_dir).resolve()}"
+
+
 def _inputs_key(
     reference: Reference,
     n_faces: int,
@@ -262,12 +270,12 @@ def build_model(
         if n_faces < N_COMPONENTS + 1:
             raise ValueError(f"a sampled dataset needs at least {N_COMPONENTS + 1} faces")
         faces = sample_humans(reference, n_faces, seed)
-        source = f"{n_faces} humans sampled from the ICT identity model (seed {seed})"
+        source = _source(n_faces, seed)
         key = _inputs_key(reference, n_faces, seed, None, weighting, turned_over)
     else:
         faces, files, textures = folder_faces(reference, faces_dir)
         n_faces = len(faces)
-        source = f"{n_faces} faces from {Path(faces_dir).resolve()}"
+        source = _source(n_faces, seed, faces_dir)
         key = _inputs_key(reference, n_faces, seed, files, weighting, turned_over)
     progress(0.02, "dataset ready")
 
@@ -363,13 +371,17 @@ def default_cache_dir() -> Path:
     return Path(platformdirs.user_cache_dir("embody"))
 
 
-def cache_path(key: str, folder: Path | None = None) -> Path:
-    return (folder or default_cache_dir()) / f"model-v{MODEL_FORMAT}-{key[:20]}.npz"
+def cache_path(key: str, source: str, folder: Path | None = None) -> Path:
+    """The cache file of the model with ``key`` made of ``source`` (``FaceModel.source``)."""
+    digest = hashlib.sha256(source.encode()).hexdigest()[:8]
+    return (folder or default_cache_dir()) / f"model-v{MODEL_FORMAT}-{digest}-{key[:20]}.npz"
 
 
 def default_model_path(n_faces: int = DEFAULT_FACES) -> Path:
     """Where ``load_model()`` caches the model of ``n_faces`` sampled humans, built or not."""
-    return cache_path(_inputs_key(load_reference(), n_faces, DATASET_SEED, None))
+    return cache_path(
+        _inputs_key(load_reference(), n_faces, DATASET_SEED, None), _source(n_faces, DATASET_SEED)
+    )
 
 
 def save_model(model: FaceModel, path: str | Path) -> Path:
@@ -553,12 +565,15 @@ def _model_of(arrays: dict[str, np.ndarray], path: Path, expected_key: str | Non
 def remove_superseded(kept: Path) -> list[Path]:
     """Remove the cache files that ``kept`` supersedes in its folder; the paths removed.
 
-    Superseded: of another format version or of other inputs, and not newer than ``kept`` (a
-    file another process saved since is its to keep). Only names of the cache's own pattern
-    (``CACHE_NAME``) are touched, and only complete files: a model is written under a temporary
-    name and renamed into place (``atomic_file``), so a file still being written does not have
-    such a name yet. A file that cannot be removed (open elsewhere on Windows) is left.
+    Superseded: of another format version, or of the same source (the same humans) with another
+    key (built by other code), and not newer than ``kept`` (a file another process saved since is
+    its to keep). A model of another source (another face count, a folder of one's own) is another
+    model, not a stale one, and stays. Only names of the cache's own pattern (``CACHE_NAME``) are
+    touched, and only complete files: a model is written under a temporary name and renamed into
+    place (``atomic_file``), so a file still being written does not have such a name yet. A file
+    that cannot be removed (open elsewhere on Windows) is left.
     """
+    mine = CACHE_NAME.match(kept.name)
     try:
         newest = kept.stat().st_mtime
         entries = list(os.scandir(kept.parent))
@@ -566,7 +581,11 @@ def remove_superseded(kept: Path) -> list[Path]:
         return []
     removed = []
     for entry in entries:
-        if entry.name == kept.name or CACHE_NAME.match(entry.name) is None:
+        other = CACHE_NAME.match(entry.name)
+        if entry.name == kept.name or other is None or mine is None:
+            continue
+        same_format = other["format"] == mine["format"]
+        if same_format and other["source"] is not None and other["source"] != mine["source"]:
             continue
         try:
             if not entry.is_file(follow_symlinks=False) or entry.stat().st_mtime > newest:
@@ -634,11 +653,12 @@ def load_model(
     progress = progress or _no_progress
     reference = load_reference()
     if faces_dir is None:
-        key = _inputs_key(reference, n_faces, DATASET_SEED, None)
+        key, source = _inputs_key(reference, n_faces, DATASET_SEED, None), _source(n_faces, DATASET_SEED)
     else:
         _, files, _ = folder_faces(reference, faces_dir)
         key = _inputs_key(reference, len(files), DATASET_SEED, files)
-    target = cache_path(key)
+        source = _source(len(files), DATASET_SEED, faces_dir)
+    target = cache_path(key, source)
     if target.exists() and not rebuild:
         try:
             return read_model(target, expected_key=key)

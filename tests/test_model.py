@@ -118,8 +118,9 @@ def test_corrupt_model_is_refused(model_file, tmp_path):
         read_model(tmp_path / "absent.npz")
 
 
+@pytest.mark.slow
 def test_cache_is_used_then_rebuilt_when_corrupt(model, private_cache):
-    target = cache_path(model.key)
+    target = cache_path(model.key, model.source)
     assert default_model_path(model.n_faces) == target
     save_model(model, target)
     loaded = load_model(n_faces=model.n_faces)
@@ -206,7 +207,7 @@ def cache_folder(model, tmp_path, monkeypatch):
 
 
 def test_an_unusable_cache_file_is_rebuilt_with_a_warning(model, cache_folder):
-    target = cache_path(model.key)
+    target = cache_path(model.key, model.source)
     target.write_bytes(b"not a zip file at all")
     messages = []
     with pytest.warns(CacheWarning, match="unusable") as record:
@@ -217,16 +218,22 @@ def test_an_unusable_cache_file_is_rebuilt_with_a_warning(model, cache_folder):
 
 
 def test_saving_into_the_cache_removes_the_files_it_supersedes(model, cache_folder):
+    import hashlib
+
+    mine = hashlib.sha256(model.source.encode()).hexdigest()[:8]
+    other_source = hashlib.sha256(b"400 humans sampled from the ICT identity model (seed 0)").hexdigest()[:8]
     superseded = [
-        cache_folder / "model-v2-41ff82783a9e24bc1b14.npz",
-        cache_folder / f"model-v{MODEL_FORMAT}-{'0' * 20}.npz",
+        cache_folder / "model-v2-41ff82783a9e24bc1b14.npz",  # an older format
+        cache_folder / f"model-v{MODEL_FORMAT}-{'0' * 20}.npz",  # this format, before sources were named
+        cache_folder / f"model-v{MODEL_FORMAT}-{mine}-{'2' * 20}.npz",  # the same humans, other code
     ]
     others = [
         cache_folder / "notes.txt",
         cache_folder / f"model-v{MODEL_FORMAT}-unfinished.npz.part",
         cache_folder / f"model-v{MODEL_FORMAT}.npz",
+        cache_folder / f"model-v{MODEL_FORMAT}-{other_source}-{'3' * 20}.npz",  # another model: kept
     ]
-    newer = cache_folder / f"model-v{MODEL_FORMAT}-{'1' * 20}.npz"  # saved by another process after this one
+    newer = cache_folder / f"model-v{MODEL_FORMAT}-{mine}-{'1' * 20}.npz"  # saved by another process since
     for path in superseded + others + [newer]:
         path.write_bytes(b"x")
     for path in superseded + others:
@@ -235,7 +242,7 @@ def test_saving_into_the_cache_removes_the_files_it_supersedes(model, cache_fold
     with warnings.catch_warnings():
         warnings.simplefilter("error", CacheWarning)
         load_model(n_faces=model.n_faces)
-    assert cache_path(model.key).exists()
+    assert cache_path(model.key, model.source).exists()
     assert not any(path.exists() for path in superseded)
     assert all(path.exists() for path in others + [newer])
 

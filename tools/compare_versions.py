@@ -153,7 +153,7 @@ def main() -> int:
         import facecore
 
         new_model = facecore.load_model(args.model)
-        new_path = args.model or facecore.model.cache_path(new_model.key)
+        new_path = args.model or facecore.model.cache_path(new_model.key, new_model.source)
         old_path = args.old_model
         if old_path is None:
             old_path = facecore_old.model.save_model(facecore_old.build_model(), Path(folder) / "old.npz")

@@ -10,9 +10,15 @@
 3. Whole crowds of N sampled humans with 1 and 2 workers, alternating, ROUNDS times each, with
    the CPU time they took (this process and the workers).
 4. One crowd with its contact sheet: the rendering and the whole call.
+5. The whole command, start-up included: ``embody crowd --humans COMMAND_HUMANS -t T -o TMP``
+   run ROUNDS times in fresh processes, its wall time (median, p90) and CPU time (the command's
+   processes together), with the load average before each run.
+6. A timeline of one crowd as the command makes it, in this process: the imports, the model
+   load, the style, the first character (made here), each character's arrival and the sheet.
 
     python tools/measure_crowd.py [--humans 100] [--rounds 3] [--repeats 9] [-t 0.2] [--no-isal]
-                                  [--skip stages startup crowds sheet] [--json]
+                                  [--command-humans 20]
+                                  [--skip stages startup crowds sheet command timeline] [--json]
 """
 
 import argparse
@@ -20,6 +26,9 @@ import io
 import json
 import multiprocessing
 import os
+import resource
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -62,7 +71,7 @@ def stages(model, style, t, repeats):
     reference = model.reference
     work = model.texture.work_map
     out = {}
-    out["model_load"], _ = timed(lambda: read_model(cache_path(model.key)), max(3, repeats // 3))
+    out["model_load"], _ = timed(lambda: read_model(cache_path(model.key, model.source)), max(3, repeats // 3))
     counter = iter(range(10_000))
     out["shape"], vertices = timed(lambda: held_out_human(reference, next(counter)), repeats)
     out["skin_working_resolution"], _ = timed(
@@ -150,7 +159,7 @@ def startup(model):
         out["fork_pool_ready_s"] = time.perf_counter() - started
     started = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(2) as pool:
-        pool.map(_spawned_worker_ready, [cache_path(model.key)] * 2, chunksize=1)
+        pool.map(_spawned_worker_ready, [cache_path(model.key, model.source)] * 2, chunksize=1)
         out["spawn_pool_ready_s"] = time.perf_counter() - started
     return out
 
@@ -174,6 +183,81 @@ def sheet(model, style, count, t):
         seen["whole_s"] = time.perf_counter() - started
         seen["sheet_bytes"] = result.sheet.stat().st_size
     return seen
+
+
+def command(count, t, rounds):
+    """``embody crowd`` end to end in fresh processes: wall and CPU seconds of each run."""
+    runs = []
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "crowd"
+        for _ in range(rounds):
+            shutil.rmtree(out, ignore_errors=True)
+            load = os.getloadavg()[0]
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            started = time.perf_counter()
+            subprocess.run(
+                ["embody", "crowd", "--humans", str(count), "-t", str(t), "-o", str(out)],
+                check=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            wall = time.perf_counter() - started
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            runs.append({"wall_s": wall, "cpu_s": cpu, "load_average_before": load})
+    walls = np.array([run["wall_s"] for run in runs])
+    return {
+        "humans": count,
+        "median_s": float(np.median(walls)),
+        "p90_s": float(np.percentile(walls, 90)),
+        "cpu_median_s": float(np.median([run["cpu_s"] for run in runs])),
+        "runs": runs,
+    }
+
+
+TIMELINE = """
+import json, resource, sys, tempfile, time
+from pathlib import Path
+zero = time.perf_counter()
+marks = []
+def mark(name):
+    marks.append({"step": name, "s": time.perf_counter() - zero})
+import embody.cli, facecore
+from facecore.crowd import CrowdStyle, make_crowd
+from embody.render import render_crowd
+mark("imported")
+model = facecore.load_model()
+mark("model loaded")
+artistic = facecore.demo_faces()[1]
+mark("demo faces")
+style = CrowdStyle(model, artistic)
+mark("style prepared")
+def progress(fraction, message):
+    if message.endswith("characters"):
+        mark("character " + message.split("/")[0] + " received")
+def sheet(faces, titles):
+    mark("sheet called")
+    image = render_crowd(faces, titles)
+    mark("sheet drawn")
+    return image
+with tempfile.TemporaryDirectory() as folder:
+    make_crowd(model, style, int(sys.argv[2]), float(sys.argv[1]), Path(folder) / "crowd",
+               progress=progress, sheet=sheet)
+    mark("crowd written")
+usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"marks": marks, "cpu_s": time.process_time(),
+                  "workers_cpu_s": usage.ru_utime + usage.ru_stime}))
+"""
+
+
+def timeline(t, count):
+    """One crowd made as ``embody crowd`` makes it, in a fresh process: the seconds at each step
+    from its start (imports, model load, style, each character received, the sheet), its CPU
+    seconds and its workers'."""
+    done = subprocess.run(
+        [sys.executable, "-c", TIMELINE, str(t), str(count)], check=True, capture_output=True, text=True
+    )
+    return json.loads(done.stdout)
 
 
 def crowds(model, style, count, t, rounds):
@@ -218,19 +302,29 @@ def main():
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("-t", type=float, default=0.2)
-    parser.add_argument("--skip", nargs="*", default=[], choices=["stages", "startup", "crowds", "sheet"])
+    parser.add_argument("--command-humans", type=int, default=20, help="humans of the whole command")
+    parser.add_argument(
+        "--skip",
+        nargs="*",
+        default=[],
+        choices=["stages", "startup", "crowds", "sheet", "command", "timeline"],
+    )
     parser.add_argument(
         "--no-isal", action="store_true", help="crowds with zlib's deflate even if isal is installed"
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    model = facecore.load_model()
-    style = crowd.CrowdStyle(model, facecore.demo_faces()[1])
     report = {
         "load_average": os.getloadavg(),
         "isal": meshio._fast_zlib is not None,
         "threading_layer_forced": numba.config.THREADING_LAYER,
     }
+    if "command" not in args.skip:  # first: before this process holds the model and the cores
+        report["command"] = command(args.command_humans, args.t, args.rounds)
+    if "timeline" not in args.skip:
+        report["timeline"] = timeline(args.t, args.command_humans)
+    model = facecore.load_model()
+    style = crowd.CrowdStyle(model, facecore.demo_faces()[1])
     if "stages" not in args.skip:
         numba.set_num_threads(1)
         with threadpool_limits(1):
@@ -261,6 +355,20 @@ def main():
                     print(
                         f"  {stage:>27}: {numbers['median_ms']:8.1f} / {numbers['p90_ms']:8.1f} ms (n={numbers['n']})"
                     )
+        elif name == "command":
+            walls = ", ".join(
+                f"{r['wall_s']:.2f} (load {r['load_average_before']:.1f})" for r in value["runs"]
+            )
+            print(
+                f"  embody crowd --humans {value['humans']} -t {args.t}: median {value['median_s']:.2f} s, "
+                f"p90 {value['p90_s']:.2f} s, {value['cpu_median_s']:.2f} CPU s  [{walls}]"
+            )
+        elif name == "timeline":
+            previous = 0.0
+            for item in value["marks"]:
+                print(f"  {item['step']:>24}: {item['s']:6.2f} s  (+{item['s'] - previous:.2f})")
+                previous = item["s"]
+            print(f"  CPU: {value['cpu_s']:.2f} s here, {value['workers_cpu_s']:.2f} s in the workers")
         elif name == "crowds":
             for workers, numbers in value.items():
                 rates = ", ".join(
