@@ -3,10 +3,10 @@
 For held-out humans and a few artistic faces, every method (``MODES``) is swept over thresholds t.
 **Style retention** is the result's distance from the artistic face (geometry and texture);
 **identity** is the recognition rate of a fixed automatic observer in the paper's
-three-alternative questionnaire (README, "Results"), and optionally of a face-recognition
+three-alternative questionnaire (docs/results.md, "The observers"), and optionally of a face-recognition
 network. Methods are compared at equal style retention (``equal_retention``), not at equal t.
 
-This module is the public entry, the names the CLI, the tools and the README use; each lives in
+This module is the public entry, the names the CLI, the tools and the docs use; each lives in
 the module of its concept:
 
 - ``observer``: the questionnaire's trials and both observers' answers to them;

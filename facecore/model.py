@@ -138,7 +138,7 @@ class FaceModel:
         Sampled ICT faces fold a few tiny triangles over near the eye and mouth corners; their
         rotations sit near π, where the log map's two branches are equally near and each face
         lands on either. Such a value is noise to a linear space, so dataset faces and the
-        human are repaired before the PCA sees them (README, "Turned-over triangles").
+        human are repaired before the PCA sees them (docs/method.md, "Turned-over triangles").
         """
         bad = np.linalg.norm(features.log_rotation, axis=1) > TURNED_OVER_ANGLE
         if not bad.any():

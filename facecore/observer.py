@@ -6,7 +6,7 @@ takes for that human, the highest score winning and ties broken at random (``pic
 observers answer the same seeded trials, so their rates are paired. Pure numpy.
 
 - **The proportion observer** (``ProportionObserver``, ``recognition_rates``), fixed before any
-  result (README, "Results"): it codes faces by 20 landmark proportions relative to a norm
+  result (docs/results.md, "The observers"): it codes faces by 20 landmark proportions relative to a norm
   (norm-based coding, as caricature research does), sees them with a 3 % perceptual noise, and
   picks the candidate whose deviation from the candidates' mean points most nearly the way the
   human's deviation from the human norm does.
@@ -178,7 +178,7 @@ def _cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class ProportionObserver:
-    """The automatic three-alternative observer (README, "Results": defined before any result).
+    """The automatic three-alternative observer (docs/results.md, "The observers": defined before any result).
 
     Attributes
     ----------

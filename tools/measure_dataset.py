@@ -1,4 +1,4 @@
-"""Measure how well the geometry spaces capture held-out humans (README: "Dataset size", "Turned-over triangles").
+"""Measure how well the geometry spaces capture held-out humans (docs/method.md: "Dataset size", "Turned-over triangles").
 
 For each dataset size and each way of building the spaces, 20 held-out humans (seeds the dataset
 never uses) are projected; reported are the relative residual of their feature vectors outside

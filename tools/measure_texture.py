@@ -1,4 +1,4 @@
-"""Choose the texture space's working resolution by measurement (README: "Texture working resolution").
+"""Choose the texture space's working resolution by measurement (docs/method.md: "Working resolution (measured)").
 
 For each resolution: build the texture space from N generated skins, then project 10 held-out
 generated textures and report the mean abs error in V of their reconstruction (after matching the
