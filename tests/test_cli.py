@@ -281,3 +281,31 @@ def test_save_png_turns_a_failed_write_into_an_output_error(tmp_path):
         save_png(np.zeros((4, 4, 3), np.uint8), tmp_path / "sheet.png")
     assert [p.name for p in tmp_path.iterdir()] == ["sheet.png"]
     assert save_png(np.zeros((4, 4, 3), np.uint8), tmp_path / "other.png").stat().st_size > 0
+
+
+def test_blend_onto_an_own_mesh_writes_what_the_readme_says(model_file, tmp_path):
+    """README, "Own-mesh results": the artist's vertices in number and order, their triangles,
+    their own units; vertex colours kept as vertex colours and baked into the PNG."""
+    from facecore.demo import demo_mesh_path
+
+    goblin = facecore.load_face(demo_mesh_path("goblin"))
+    target = tmp_path / "goblin.obj"
+    result = run(
+        "blend",
+        "--demo",
+        "--artistic",
+        demo_mesh_path("goblin"),
+        "-t",
+        1,
+        "--model",
+        model_file,
+        "-o",
+        target,
+    )
+    assert result.returncode == 0, result.stderr
+    assert {p.name for p in tmp_path.iterdir()} == {"goblin.obj", "goblin.mtl", "goblin.png"}
+    back = facecore.load_face(target)
+    assert back.vertices.shape == goblin.vertices.shape and np.array_equal(back.faces, goblin.faces)
+    assert np.allclose(back.vertices, goblin.vertices, atol=1e-6)  # t = 1: the artist's mesh, own units
+    assert np.abs(back.vertex_colors[:, :3].astype(int) - goblin.vertex_colors[:, :3].astype(int)).max() <= 1
+    assert "map_Kd goblin.png" in (tmp_path / "goblin.mtl").read_text()
