@@ -11,10 +11,13 @@ its start. The crowd's sheet is drawn with VTK's own classes, set up as pyvista 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import multiprocessing
 import os
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -110,24 +113,71 @@ def render_crowd(faces: Sequence[facecore.Face], titles: list[str], tile=None) -
     without multisampling: on Mesa's software renderer that measured 2–5 times faster than a
     viewport per face with pyvista's default 8× MSAA (docs/crowd.md).
 
-    ``faces`` may fill while this runs, as :func:`facecore.crowd.make_crowd` hands it the
-    characters while its workers make them: the window is made and its shaders compiled on the
-    first face, and each face is made a mesh and a texture as it is read. Only the cells, which
-    depend on every face's extent, and the drawing itself wait for the last.
+    On Linux the drawing is done by a process forked at the start, which imports VTK, makes its
+    window and compiles its shaders while ``faces`` is read here, and makes each face a mesh
+    and a texture as it is sent: :func:`facecore.crowd.make_crowd` hands this a sequence that
+    fills as its characters are made, so all of that is done while they are made (the set-up
+    while the first is made here, on the core its workers have not started on yet). Only the
+    cells, which depend on every face's extent, and the drawing itself wait for the last.
     """
-    columns = max(1, math.ceil(math.sqrt(len(faces))))
-    rows = -(-len(faces) // columns)
+    count = len(faces)
+    if not sys.platform.startswith("linux"):  # forking a process that then draws is Linux's
+        return _draw_crowd(faces, count, titles, tile)
+    context = multiprocessing.get_context("fork")
+    ours, theirs = context.Pipe()
+    drawer = context.Process(target=_drawer, args=(theirs, count, titles, tile), daemon=True)
+    drawer.start()
+    theirs.close()  # the drawer holds the only other end: its death closes the pipe
+    try:
+        try:
+            for face in faces:
+                ours.send(face)
+            image, error = ours.recv()
+        except (EOFError, OSError):
+            drawer.join(5)
+            raise RuntimeError(
+                f"the contact sheet's drawing process ended (exit code {drawer.exitcode})"
+            ) from None
+        if error is not None:
+            raise error
+        return image
+    finally:
+        if drawer.is_alive() and drawer.exitcode is None:
+            drawer.terminate()  # ended early: the faces stopped coming
+        drawer.join()
+        ours.close()
+
+
+def _drawer(connection, count: int, titles: list[str], tile) -> None:
+    """The drawing process: the contact sheet of the ``count`` faces it is sent, sent back as
+    (image, None), or (None, error)."""
+    # Ctrl-C reaches the whole process group; the parent alone handles it (and ends this one),
+    # with SIGTERM, which ends it at once rather than through a handler inherited from it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        reply = (_draw_crowd((connection.recv() for _ in range(count)), count, titles, tile), None)
+    except Exception as error:
+        reply = (None, error)
+    with contextlib.suppress(BrokenPipeError, EOFError):  # the parent is gone
+        connection.send(reply)
+
+
+def _draw_crowd(faces: Iterable[facecore.Face], count: int, titles: list[str], tile) -> np.ndarray:
+    """``render_crowd`` here: the window and its shaders first, then each face as it comes."""
+    columns = max(1, math.ceil(math.sqrt(count)))
+    rows = -(-count // columns)
     if tile is None:
         width = int(np.clip(CROWD_SHEET_WIDTH // columns, *CROWD_TILE_WIDTHS))
         tile = (width, width * 6 // 5)
     scene = _CrowdScene((tile[0] * columns, tile[1] * rows))
     try:
-        for index, face in enumerate(faces):
+        lows, highs = [], []
+        for face in faces:
             scene.add(face)
-            if index == 0:
-                scene.render()  # the window and the shaders, while the other faces are made
-        lows = np.array([face.vertices.min(axis=0) for face in faces])
-        highs = np.array([face.vertices.max(axis=0) for face in faces])
+            lows.append(face.vertices.min(axis=0))
+            highs.append(face.vertices.max(axis=0))
+        lows, highs = np.array(lows), np.array(highs)
         extent = (highs - lows).max(axis=0)
         cell_w = 1.15 * max(extent[0], extent[1] * tile[0] / tile[1])
         cell_h = cell_w * tile[1] / tile[0]
@@ -173,9 +223,23 @@ class _CrowdScene:
         self.window.SetMultiSamples(0)
         self.window.AddRenderer(self.renderer)
         self.window.SetSize(*size)
+        # The window and the textured faces' shaders now, on a textured triangle: the faces'
+        # first drawing then compiles nothing (faces without a texture compile theirs then).
+        triangle = facecore.Face(
+            np.eye(3), np.array([[0, 1, 2]]), np.eye(3)[:, :2], np.zeros((2, 2, 3), np.uint8)
+        )
+        warm_up = self._actor(triangle)
+        self.renderer.AddActor(warm_up)
+        self.window.Render()
+        self.renderer.RemoveActor(warm_up)
 
     def add(self, face: facecore.Face) -> None:
         """A face, at its own position until its actor is moved."""
+        actor = self._actor(face)
+        self.renderer.AddActor(actor)
+        self.actors.append(actor)
+
+    def _actor(self, face: facecore.Face):
         from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
         from vtkmodules.vtkCommonCore import vtkPoints
         from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
@@ -235,8 +299,7 @@ class _CrowdScene:
             look.SetColor(*(c / 255 for c in PYVISTA_DEFAULT_COLOUR))
         else:
             look.SetColor(*(c / 255 for c in facecore.texture.FLAT_SKIN))
-        self.renderer.AddActor(actor)
-        self.actors.append(actor)
+        return actor
 
     def look_at(self, middle: np.ndarray, distance: float, half_height: float) -> None:
         """Look down −z at ``middle`` with an orthographic camera ``half_height`` high."""
@@ -247,9 +310,6 @@ class _CrowdScene:
         camera.SetViewUp(0.0, 1.0, 0.0)
         camera.SetParallelScale(half_height)
         self.renderer.ResetCameraClippingRange()
-
-    def render(self) -> None:
-        self.window.Render()
 
     def image(self) -> np.ndarray:
         """The scene drawn, (H, W, 3) uint8, top row first."""

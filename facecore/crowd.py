@@ -564,10 +564,11 @@ def make_crowd(
     progress : callable(fraction, message), optional
     sheet : callable(faces, titles) -> (H, W, 3) uint8, optional
         Renders the contact sheet from small copies of the characters (textures at
-        ``PREVIEW_SIZE``); the app passes its off-screen renderer. It is called as soon as the
-        first character is made and the workers are at work, with a sequence of the characters
-        that fills as they are made (reading one waits for it): a renderer sets itself up
-        meanwhile, and reads them in any order.
+        ``PREVIEW_SIZE``); the app passes its off-screen renderer. It is called before the first
+        character is made, with a sequence of the characters that fills as they are made (reading
+        one waits for it, the first read makes the first here and starts the workers): a renderer
+        that sets itself up in a process of its own does so meanwhile. It may read them in any
+        order, or not at all.
     png_level : int
         zlib level of the character textures and the contact sheet (written after the last
         character, where level 6 took 76 ms for 20 characters and level 1 10 ms).
@@ -624,7 +625,6 @@ def make_crowd(
         try:
             sheet_files = []
             if sheet is not None:
-                made.wait(1)  # the first, made here: the workers are making the others
                 image = sheet(made, [_title(human) for human in humans])
                 sheet_files.append(staging / f"{SHEET_NAME}.png")
                 with atomic_file(sheet_files[0]) as stream:
