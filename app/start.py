@@ -3,6 +3,7 @@ first start, with Cancel and progress in the terminal too), the faces from files
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -19,7 +20,12 @@ APPLICATION = "embody"
 
 def application() -> QtWidgets.QApplication:
     """The Qt application, named, so Qt's settings and caches go under "embody" and not under
-    the name of whatever script started the process."""
+    the name of whatever script started the process.
+
+    On Linux it runs on X11 (XWayland under Wayland): VTK draws each viewport into an X window.
+    """
+    if sys.platform.startswith("linux") and os.environ.get("DISPLAY"):
+        os.environ.setdefault("QT_QPA_PLATFORM", "xcb")
     QtWidgets.QApplication.setApplicationName(APPLICATION)
     QtWidgets.QApplication.setOrganizationName(APPLICATION)
     return QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])

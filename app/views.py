@@ -139,6 +139,8 @@ class FaceView(QVTKRenderWindowInteractor):
         self._normals: VertexNormals | None = None
         self._actors: dict[str, vtkActor] = {}
         self._closed = False
+        self._framed: tuple[int, int] | None = None  # the size of the frame VTK holds
+        self.ren_win.AddObserver("EndEvent", self._on_frame)
         self.timings = {"upload": 0.0, "render": 0.0}
         self.setAcceptDrops(accepts_drops)
 
@@ -245,12 +247,27 @@ class FaceView(QVTKRenderWindowInteractor):
         self.timings = {"upload": written - started, "render": time.perf_counter() - written}
 
     def render(self) -> None:
-        """Render now (VTK presents the frame in the viewport's window itself)."""
-        if not self._closed:
+        """Render now (VTK presents the frame in the viewport's window itself) if the view is
+        shown; one that is not renders when it is first exposed."""
+        if self._closed:
+            return
+        if self.isVisible():
             self.ren_win.Render()
+        else:
+            self._framed = None
+
+    def _on_frame(self, *_) -> None:
+        self._framed = self.ren_win.GetSize()
 
     def paintEvent(self, event) -> None:
-        self.render()  # an expose; never after close, when the render window is gone
+        """An expose: show the frame VTK holds again if it is still the window's size (Qt exposes
+        a new native window twice), else render one; never after close."""
+        if self._closed:
+            return
+        if self._framed == self.ren_win.GetSize():
+            self.ren_win.Frame()
+        else:
+            self.ren_win.Render()
 
     def view_xy(self) -> None:
         """Look down the z axis at the middle of what is shown, y up."""
