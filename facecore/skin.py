@@ -96,6 +96,28 @@ def _segment_distance(points, polyline):
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _nearest_spots(points, spots, bound):
+    """Each point's nearest spot closer than ``bound``: the distances (inf where none is) and the
+    spots' indices (``len(spots)`` there) of ``scipy.spatial.cKDTree(spots).query(points,
+    distance_upper_bound=bound)``, bit for bit (its sum of squares, its strict bound, squared
+    as it squares it), by brute force over the few thousand points of a freckled region and its
+    at most 220 spots: 2 ms, where importing scipy.spatial cost each crowd worker 0.1 s."""
+    distances = np.full(len(points), np.inf)
+    nearest = np.full(len(points), len(spots))
+    limit = bound * bound
+    for i in range(len(points)):
+        best = limit
+        for j in range(len(spots)):
+            d0, d1, d2 = spots[j, 0] - points[i, 0], spots[j, 1] - points[i, 1], spots[j, 2] - points[i, 2]
+            square = d0 * d0 + d1 * d1 + d2 * d2
+            if square < best:
+                best, nearest[i] = square, j
+        if nearest[i] < len(spots):
+            distances[i] = np.sqrt(best)
+    return distances, nearest
+
+
 def _smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
     t = np.clip((x - edge0) / (edge1 - edge0), 0.0, 1.0)
     return t * t * (3 - 2 * t)
@@ -250,9 +272,7 @@ def skin_colours(
         if len(region):
             spots = points[rng.choice(region, size=min(traits.freckles, len(region)), replace=False)]
             radii = rng.uniform(0.06, 0.14, len(spots)) * unit
-            from scipy.spatial import cKDTree  # here: a start that makes no skin skips its import
-
-            distance, nearest = cKDTree(spots).query(points[region], distance_upper_bound=4 * radii.max())
+            distance, nearest = _nearest_spots(points[region], spots, 4 * radii.max())
             found = np.isfinite(distance)
             freckle = np.zeros(len(points))
             freckle[region[found]] = np.exp(-(distance[found] ** 2) / (2 * radii[nearest[found]] ** 2))
