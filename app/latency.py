@@ -2,9 +2,9 @@
 
 A drag is simulated by setting the slider as Qt would while the user drags (the slider held
 down, one step at a time) and letting the event loop run until the result is on screen: the
-core solves, the arrays are written (upload), VTK renders into the viewport's framebuffer, and
-Qt paints (the viewport's blit, the slider, the label and the status bar, composed into the
-window). Opening is ``embody app --time-open`` in a fresh process: from its start until every
+core solves, the arrays are written (upload), VTK renders and presents the frame in the
+viewport's native window (render), and Qt paints the slider, the label and the status bar in
+raster (paint). Opening is ``embody app --time-open`` in a fresh process: from its start until every
 viewport has drawn what showing the window asked for, with the model already cached.
 """
 
@@ -32,16 +32,10 @@ def _stats(values) -> dict[str, float]:
     return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90))}
 
 
-def drag_latency(
-    window: EmbodyWindow, steps: int = 60, step: int = 10, preview: bool = False
-) -> dict[str, dict[str, float]]:
-    """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag.
-
-    With ``preview`` the window shows the geometry only while the slider is held (its default);
-    without, every step is the full result (geometry and the 1024² texture).
-    """
+def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10) -> dict[str, dict[str, float]]:
+    """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag: every step
+    is the full result (geometry and the 1024² texture)."""
     app = QtWidgets.QApplication.instance()
-    window.drag_preview = preview
     samples = {stage: [] for stage in STAGES}
     start = window.slider.value()
     window.slider.setSliderDown(True)
@@ -60,7 +54,6 @@ def drag_latency(
             samples["total"].append(ended - began)
     finally:
         window.slider.setSliderDown(False)
-        window.drag_preview = True
     return {stage: _stats(values) for stage, values in samples.items()}
 
 
@@ -119,7 +112,7 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
     app = application()
     model = facecore.load_model(model_path)
     human, artistic = facecore.demo_faces()
-    report = {"display": {"platform": app.platformName()}, "rounds": []}
+    report = {"display": {"platform": app.platformName()}}
     window = EmbodyWindow(model, human, artistic, 0.5)
     window.resize(1500, 680)
     window.show()
@@ -127,10 +120,7 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
         app.processEvents()
         report["display"]["result_viewport_px"] = [window.result_view.width(), window.result_view.height()]
         report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
-        report["preview_rounds"] = []
-        for _ in range(rounds):
-            report["rounds"].append(drag_latency(window))
-            report["preview_rounds"].append(drag_latency(window, preview=True))
+        report["rounds"] = [drag_latency(window) for _ in range(rounds)]
         if own_mesh:
             path = str(facecore.demo.demo_mesh_path(own_mesh))
             window.open_face("artistic", path)
@@ -139,9 +129,8 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
                 time.sleep(0.01)
             report["own_mesh"] = {
                 "name": own_mesh,
-                "vertices": len(window.result_view.mesh.points),
+                "vertices": len(window.result_view.points),
                 "rounds": [drag_latency(window) for _ in range(rounds)],
-                "preview_rounds": [drag_latency(window, preview=True) for _ in range(rounds)],
             }
     finally:
         window.close()
@@ -163,11 +152,9 @@ def format_window_report(report: dict) -> str:
         "slider event to rendered result, demo pair (reference topology, 1024² texture), full result",
         report["rounds"],
     )
-    rows("  same, geometry-only preview while the slider is held", report["preview_rounds"])
     if "own_mesh" in report:
         own = report["own_mesh"]
         rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices), full result", own["rounds"])
-        rows("  same, geometry-only preview while the slider is held", own["preview_rounds"])
     opened = report["open"]
     lines.append(
         f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "

@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 
 SLIDER_STEPS = 1000
 HUE_STEPS = 100
-SETTLE_MS = 120  # a drag that pauses this long shows the full result
 SIZE = (1500, 680)
 """The window's size where the screen has room; a smaller screen gets 90 % of it."""
 
@@ -60,8 +59,6 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         self.picker: LandmarkPicker | None = None
         self.progress_dialog: QtWidgets.QProgressDialog | None = None
         self.last_update: dict[str, float] = {}
-        self.drag_preview = True
-        self._texture_stale = False
         self._restoring = False
 
         central = QtWidgets.QWidget(self)
@@ -89,12 +86,8 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
 
         self._pending: float | None = None
         self._updating = False
-        self._settle = QtCore.QTimer(self)
-        self._settle.setSingleShot(True)
-        self._settle.setInterval(SETTLE_MS)
-        self._settle.timeout.connect(self._finish_texture)
         self.slider.valueChanged.connect(self._on_slider)
-        self.slider.sliderReleased.connect(self._on_release)
+        self.slider.sliderReleased.connect(lambda: self._commit("threshold", self.threshold))
         self.slider.setValue(round(threshold * SLIDER_STEPS))
         self.mode_box.currentIndexChanged.connect(self._on_mode)
         self.hue_slider.valueChanged.connect(self._on_hue)
@@ -183,8 +176,6 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         return self.task is not None or self.picker is not None
 
     def _on_slider(self, value: int) -> None:
-        # The label follows with the result (``_show_status``): a label repainted on its own
-        # makes Qt compose the whole window once more before the update, 15-20 ms in software.
         self._pending = value / SLIDER_STEPS
         if not self.slider.isSliderDown():
             self._commit("threshold", self._pending)
@@ -194,10 +185,10 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
     def _apply_pending(self) -> None:
         """Show the newest slider value, and any that arrives meanwhile.
 
-        Solved inside the slider's event rather than on a zero timer, so that the slider's own
-        repaint and the new result share one composition of the window (each costs 15-20 ms
-        in software); mouse moves that arrive meanwhile are compressed by Qt, so the picture
-        never lags behind the slider. While dragging (with ``drag_preview``) the geometry only.
+        Solved inside the slider's event rather than on a zero timer, and the whole result every
+        time, geometry and texture, also while the slider is held (a frame is within the 33 ms
+        of 30 Hz in software rendering; docs/benchmarks.md); mouse moves that arrive meanwhile
+        are compressed by Qt, so the picture never lags behind the slider.
         """
         self._updating = True
         try:
@@ -208,33 +199,18 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
 
     def _apply(self, t: float) -> None:
         self._pending = None
-        preview = self.drag_preview and self.slider.isSliderDown()
         try:
             started = time.perf_counter()
             self.state.set_threshold(t)
             vertices = self.state.result_vertices(t)
-            texture = None if preview else self.state.result_texture(t)
+            texture = self.state.result_texture(t)
             solved = time.perf_counter()
             self.result_view.update_face(vertices, texture)
         except Exception as error:  # an exception escaping a Qt slot aborts the process
             self._error(error)
             return
-        self._texture_stale = preview
-        if preview:
-            self._settle.start()
         self.last_update = {"core": solved - started, **self.result_view.timings}
         self._show_status(t)
-
-    def _on_release(self) -> None:
-        self._commit("threshold", self.threshold)
-        self._finish_texture()
-
-    def _finish_texture(self) -> None:
-        """Bring the texture up to the slider after a drag's geometry-only preview."""
-        if not self._texture_stale or self._pending is not None:
-            return
-        self._guarded(lambda: self.result_view.update_face(None, self.state.result_texture(self.threshold)))
-        self._texture_stale = False
 
     def _commit(self, control: str, value) -> None:
         if not self._restoring:
@@ -386,7 +362,6 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
             action.setEnabled(True)
 
     def closeEvent(self, event) -> None:
-        self._settle.stop()
         if self.task is not None:
             self.task.requestInterruption()
             self.task.wait()

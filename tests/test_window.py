@@ -433,25 +433,16 @@ def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tm
     assert np.allclose(facecore.load_face(target).vertices, 0.01 * expected, atol=1e-7), "exported in metres"
 
 
-def test_a_drag_previews_the_geometry_and_the_release_brings_the_texture(window, qtbot):
-    texture_before = window.result_view.texture_buffer.copy()
-    window.slider.setSliderDown(True)
-    window.slider.setValue(50)
-    qtbot.waitUntil(lambda: window._pending is None)
-    assert np.allclose(np.array(window.result_view.points), window.blend.vertices_at(0.05))
-    assert np.array_equal(window.result_view.texture_buffer, texture_before)
-    window.slider.setSliderDown(False)
-    window.slider.sliderReleased.emit()
-    assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.05))
-
-
-def test_a_drag_that_pauses_shows_the_full_result(window, qtbot):
+def test_every_step_of_a_drag_shows_the_whole_result(window, qtbot):
+    """Geometry and texture at each step while the slider is held, not only after the release."""
     window.slider.setSliderDown(True)
     try:
-        window.slider.setValue(80)
-        qtbot.waitUntil(lambda: window._pending is None)
-        qtbot.waitUntil(lambda: not window._texture_stale, timeout=5000)
-        assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(0.08))
+        for value in (50, 80):
+            window.slider.setValue(value)
+            qtbot.waitUntil(lambda: window._pending is None)
+            t = value / SLIDER_STEPS
+            assert np.allclose(window.result_view.points, window.blend.vertices_at(t))
+            assert np.array_equal(window.result_view.texture_buffer[::-1], window.blend.texture_at(t))
     finally:
         window.slider.setSliderDown(False)
 
