@@ -415,3 +415,144 @@ def test_a_write_error_names_the_output_not_the_staging_folder(model, cartoon_st
         make_crowd(model, cartoon_style, 2, T, out, workers=1)
     assert caught.value.path.parent == out and ".part" not in str(caught.value)
     assert not out.exists()
+
+
+def test_skins_filter_and_search_as_scipy_does():
+    """A skin's smooth noise and its freckles' nearest spots are scipy.ndimage.gaussian_filter's
+    and cKDTree.query's to the bit: the crowd makes its skins without importing either."""
+    import scipy.ndimage as ndi
+    from scipy.spatial import cKDTree
+
+    from facecore.skin import _gaussian_filter, _nearest_spots
+
+    rng = np.random.default_rng(5)
+    for size, scale in [(256, 0.1), (256, 0.003), (256, 0.002), (1024, 0.002), (30, 2.0)]:
+        field = rng.standard_normal((size, size))
+        assert np.array_equal(_gaussian_filter(field, scale * size), ndi.gaussian_filter(field, scale * size))
+    for _ in range(20):
+        points = rng.normal(size=(int(rng.integers(50, 3000)), 3))
+        spots = points[rng.choice(len(points), 40, replace=False)]
+        bound = float(rng.uniform(0.05, 1.0))
+        expected = cKDTree(spots).query(points, distance_upper_bound=bound)
+        for ours, theirs in zip(_nearest_spots(points, spots, bound), expected):
+            assert np.array_equal(ours, theirs)
+
+
+def test_imprint_gains_from_the_nearest_landmark_as_before():
+    """The imprint's nearest inner-face landmark distance is the loop of norms it replaced, to the bit."""
+    from facecore.imprint import _nearest_distances
+
+    rng = np.random.default_rng(6)
+    points, marks = rng.normal(size=(5000, 3)), rng.normal(size=(51, 3))
+    nearest = np.full(len(points), np.inf)
+    for mark in marks:
+        np.minimum(nearest, np.linalg.norm(points - mark, axis=1), out=nearest)
+    assert np.array_equal(_nearest_distances(points, marks), nearest)
+
+
+def _pyvista_crowd_sheet(faces, titles):
+    """The contact sheet as render_crowd drew it with pyvista's plotter (its reference)."""
+    import pyvista as pv
+
+    from embody.render import BACKGROUND, _draw_titles, add_face
+
+    columns = math.ceil(math.sqrt(len(faces)))
+    rows = -(-len(faces) // columns)
+    tile = (200, 240)
+    lows = np.array([face.vertices.min(axis=0) for face in faces])
+    highs = np.array([face.vertices.max(axis=0) for face in faces])
+    extent = (highs - lows).max(axis=0)
+    cell_w = 1.15 * max(extent[0], extent[1] * tile[0] / tile[1])
+    cell_h = cell_w * tile[1] / tile[0]
+    plotter = pv.Plotter(off_screen=True, window_size=(tile[0] * columns, tile[1] * rows), border=False)
+    plotter.disable_anti_aliasing()
+    plotter.set_background(BACKGROUND)
+    for index, face in enumerate(faces):
+        row, column = divmod(index, columns)
+        cell = np.array([column * cell_w, -row * cell_h - 0.03 * cell_h, 0.0])
+        centre = (lows[index] + highs[index]) / 2 * np.array([1.0, 1.0, 0.0])
+        actor = add_face(plotter, face.with_vertices(face.vertices - centre + cell), name=f"face {index}")
+        if actor.texture is not None:
+            actor.texture.interpolate = True
+            actor.texture.mipmap = True
+    middle = np.array([(columns - 1) * cell_w / 2, -(rows - 1) * cell_h / 2, 0.0])
+    plotter.enable_parallel_projection()
+    plotter.camera.focal_point = middle
+    plotter.camera.position = middle + np.array([0.0, 0.0, 10.0 * (extent.max() + 1.0)])
+    plotter.camera.up = (0.0, 1.0, 0.0)
+    plotter.camera.parallel_scale = rows * cell_h / 2
+    plotter.reset_camera_clipping_range()
+    image = plotter.screenshot(return_img=True)
+    plotter.close()
+    return _draw_titles(np.ascontiguousarray(image[..., :3]), titles, columns, tile)
+
+
+@pytest.mark.slow
+def test_the_contact_sheet_has_pyvistas_pixels(model, cartoon_style):
+    """render_crowd draws with VTK's own classes in a process of its own, as pyvista's plotter
+    drew it: the same pixels for textured characters, vertex colours and the flat skin."""
+    from embody.render import render_crowd
+    from facecore import crowd
+
+    textured = [
+        crowd._sheet_face(cartoon_style, crowd._preview(cartoon_style.sampled_character(i, T)))
+        for i in range(4)
+    ]
+    colours = np.random.default_rng(7).integers(0, 256, (len(textured[0].vertices), 3), dtype=np.uint8)
+    coloured = [facecore.Face(face.vertices, face.faces, vertex_colors=colours) for face in textured[:2]]
+    flat = [facecore.Face(face.vertices, face.faces) for face in textured[:3]]
+    for faces in (textured, coloured, flat):
+        titles = [f"character {i}" for i in range(len(faces))]
+        assert np.array_equal(render_crowd(faces, titles), _pyvista_crowd_sheet(faces, titles))
+
+
+@pytest.mark.slow
+def test_the_sheet_reads_the_characters_as_they_are_made(model, cartoon_style, tmp_path):
+    """The sheet is called before any character is made, with a sequence of all of them that
+    fills as they are made: it reads them in any order, each the preview of the one written."""
+    from facecore import crowd
+
+    out = tmp_path / "crowd"
+    seen = {}
+
+    def sheet(faces, titles):
+        seen["written before"] = sorted(path.name for path in out.rglob("*.obj"))
+        seen["faces"] = {index: faces[index] for index in (3, 0, 2, 1)}
+        return np.zeros((8, 8, 3), np.uint8)
+
+    make_crowd(model, cartoon_style, 4, T, out, workers=2, sheet=sheet)
+    assert seen["written before"] == []
+    for index, face in seen["faces"].items():
+        expected = crowd._sheet_face(cartoon_style, crowd._preview(cartoon_style.sampled_character(index, T)))
+        assert np.array_equal(face.vertices, expected.vertices) and np.array_equal(
+            face.texture, expected.texture
+        )
+
+
+def test_a_failing_sheet_stops_the_crowd_and_leaves_nothing(model, cartoon_style, tmp_path):
+    def sheet(faces, titles):
+        faces[1]
+        raise RuntimeError("no sheet today")
+
+    with pytest.raises(RuntimeError, match="no sheet today"):
+        make_crowd(model, cartoon_style, 6, T, tmp_path / "crowd", workers=2, sheet=sheet)
+    assert not (tmp_path / "crowd").exists()
+
+
+@pytest.mark.slow
+def test_the_crowd_command_starts_without_pyvista_or_scipys_image_modules(model_file, tmp_path):
+    """``embody crowd`` imports neither pyvista's plotting (with matplotlib) nor scipy.ndimage,
+    scipy.special or scipy.spatial: they cost it a second or more of its start (docs/crowd.md)."""
+    script = f"""
+import sys
+from embody.cli import main
+assert main(["crowd", "--humans", "3", "-t", "{T}", "--model", {str(model_file)!r}, "-o", {str(tmp_path / "c")!r}]) == 0
+heavy = ("pyvista", "matplotlib", "scipy.ndimage", "scipy.special", "scipy.spatial")
+print("imported:", *(name for name in heavy if name in sys.modules))
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1] == "imported:", done.stdout
+    assert (tmp_path / "c" / "contact-sheet.png").is_file()
