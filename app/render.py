@@ -27,6 +27,7 @@ if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.env
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 import facecore
+from facecore.errors import WorkerError
 
 if TYPE_CHECKING:
     import pyvista as pv
@@ -128,22 +129,24 @@ def render_crowd(faces: Sequence[facecore.Face], titles: list[str], tile=None) -
     drawer = context.Process(target=_drawer, args=(theirs, count, titles, tile), daemon=True)
     drawer.start()
     theirs.close()  # the drawer holds the only other end: its death closes the pipe
+    replied = False
     try:
         try:
             for face in faces:
                 ours.send(face)
             image, error = ours.recv()
-        except (EOFError, OSError):
+            replied = True
+        except (EOFError, OSError):  # it died: its end of the pipe closed
             drawer.join(5)
-            raise RuntimeError(
-                f"the contact sheet's drawing process ended (exit code {drawer.exitcode})"
-            ) from None
+            code = drawer.exitcode
+            how = f"was killed by {signal.Signals(-code).name}" if code and code < 0 else f"exited ({code})"
+            raise WorkerError(f"the contact sheet's drawing process {how}") from None
         if error is not None:
             raise error
         return image
     finally:
-        if drawer.is_alive() and drawer.exitcode is None:
-            drawer.terminate()  # ended early: the faces stopped coming
+        if not replied:  # ended early (the faces stopped coming): stop it
+            drawer.terminate()
         drawer.join()
         ours.close()
 

@@ -556,3 +556,15 @@ print("imported:", *(name for name in heavy if name in sys.modules))
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[-1] == "imported:", done.stdout
     assert (tmp_path / "c" / "contact-sheet.png").is_file()
+
+
+def test_a_drawing_process_that_dies_is_a_worker_error(model, cartoon_style, tmp_path, monkeypatch):
+    """The contact sheet's drawing process killed (or crashing in the GL driver) ends the crowd
+    with a WorkerError, not a hang or a traceback, and leaves nothing behind."""
+    from embody import render
+    from facecore.errors import WorkerError
+
+    monkeypatch.setattr(render, "_draw_crowd", lambda *args: os._exit(3))
+    with pytest.raises(WorkerError, match="drawing process exited"):
+        make_crowd(model, cartoon_style, 3, T, tmp_path / "crowd", workers=2, sheet=render.render_crowd)
+    assert not (tmp_path / "crowd").exists()
