@@ -12,12 +12,13 @@
 4. One crowd with its contact sheet: the rendering and the whole call.
 5. The whole command, start-up included: ``embody crowd --humans COMMAND_HUMANS -t T -o TMP``
    run ROUNDS times in fresh processes, its wall time (median, p90) and CPU time (the command's
-   processes together), with the load average before each run.
-6. A timeline of one crowd as the command makes it, in this process: the imports, the model
+   processes together), with the load average before each run; with ``--baseline DIR``, another
+   version's packages (DIR/embody, DIR/facecore) run alternately with it, on the same load.
+6. A timeline of one crowd as the command makes it, in a fresh process: the imports, the model
    load, the style, the first character (made here), each character's arrival and the sheet.
 
     python tools/measure_crowd.py [--humans 100] [--rounds 3] [--repeats 9] [-t 0.2] [--no-isal]
-                                  [--command-humans 20]
+                                  [--command-humans 20] [--baseline DIR]
                                   [--skip stages startup crowds sheet command timeline] [--json]
 """
 
@@ -71,7 +72,9 @@ def stages(model, style, t, repeats):
     reference = model.reference
     work = model.texture.work_map
     out = {}
-    out["model_load"], _ = timed(lambda: read_model(cache_path(model.key, model.source)), max(3, repeats // 3))
+    out["model_load"], _ = timed(
+        lambda: read_model(cache_path(model.key, model.source)), max(3, repeats // 3)
+    )
     counter = iter(range(10_000))
     out["shape"], vertices = timed(lambda: held_out_human(reference, next(counter)), repeats)
     out["skin_working_resolution"], _ = timed(
@@ -94,11 +97,17 @@ def stages(model, style, t, repeats):
     )
     tone = np.stack(crowd._saturation_value(crowd._skin_bytes(vertices, model, 1)))
     out["projection_texture"], _ = timed(lambda: model.texture.project(tone), repeats)
-    out["selection_and_solve"], _ = timed(lambda: style._vertices(vertices, t), repeats)
-    change = style._texture_change(tone, t)
-    image = np.empty(style.texture.saturation.shape + (3,), np.uint8)
-    synthesis = FixedHueSynthesis(style.texture.saturation, style.texture.value, style.texture.hue, work)
-    out["texture_synthesis"], _ = timed(lambda: synthesis(change, image), repeats)
+    # The crowd's path: IdentityBlend given the human's tone, one update at t.
+    shape = facecore.Face(vertices, reference.faces, reference.uv)
+    out["blend_set_up_from_tone"], blend = timed(
+        lambda: facecore.IdentityBlend(model, shape, style.style, human_tone=tone), repeats
+    )
+    out["fixed_hue_synthesis_set_up"], _ = timed(
+        lambda: FixedHueSynthesis(style.texture.saturation, style.texture.value, style.texture.hue, work),
+        repeats,
+    )
+    out["gradients_and_solve"], _ = timed(lambda: blend.vertices_at(t), repeats)
+    out["texture_synthesis"], _ = timed(lambda: blend.texture_at(t), repeats)
     out["character_total"], face = timed(lambda: style.sampled_character(next(counter), t), repeats)
     out["preview"], _ = timed(lambda: crowd._preview(face), repeats)
 
@@ -185,34 +194,45 @@ def sheet(model, style, count, t):
     return seen
 
 
-def command(count, t, rounds):
-    """``embody crowd`` end to end in fresh processes: wall and CPU seconds of each run."""
-    runs = []
+def command(count, t, rounds, baseline=None):
+    """``embody crowd`` end to end in fresh processes: wall and CPU seconds of each run, for this
+    checkout and, alternating with it run by run, for ``baseline`` (a folder holding another
+    version's ``embody`` and ``facecore`` packages, put first on its PYTHONPATH)."""
+    versions = {"this checkout": None} | ({"baseline": str(baseline)} if baseline else {})
+    runs = {name: [] for name in versions}
     with tempfile.TemporaryDirectory() as folder:
         out = Path(folder) / "crowd"
         for _ in range(rounds):
-            shutil.rmtree(out, ignore_errors=True)
-            load = os.getloadavg()[0]
-            before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            started = time.perf_counter()
-            subprocess.run(
-                ["embody", "crowd", "--humans", str(count), "-t", str(t), "-o", str(out)],
-                check=True,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-            )
-            wall = time.perf_counter() - started
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-            runs.append({"wall_s": wall, "cpu_s": cpu, "load_average_before": load})
-    walls = np.array([run["wall_s"] for run in runs])
-    return {
-        "humans": count,
-        "median_s": float(np.median(walls)),
-        "p90_s": float(np.percentile(walls, 90)),
-        "cpu_median_s": float(np.median([run["cpu_s"] for run in runs])),
-        "runs": runs,
-    }
+            for name, path in versions.items():
+                environment = dict(os.environ)
+                environment.pop("PYTHONPATH", None)
+                if path:
+                    environment["PYTHONPATH"] = path
+                shutil.rmtree(out, ignore_errors=True)
+                load = os.getloadavg()[0]
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                started = time.perf_counter()
+                subprocess.run(
+                    ["embody", "crowd", "--humans", str(count), "-t", str(t), "-o", str(out)],
+                    check=True,
+                    env=environment,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+                wall = time.perf_counter() - started
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+                runs[name].append({"wall_s": wall, "cpu_s": cpu, "load_average_before": load})
+    report = {}
+    for name, items in runs.items():
+        walls = np.array([run["wall_s"] for run in items])
+        report[name] = {
+            "median_s": float(np.median(walls)),
+            "p90_s": float(np.percentile(walls, 90)),
+            "cpu_median_s": float(np.median([run["cpu_s"] for run in items])),
+            "runs": items,
+        }
+    return {"humans": count, "versions": report}
 
 
 TIMELINE = """
@@ -304,6 +324,9 @@ def main():
     parser.add_argument("-t", type=float, default=0.2)
     parser.add_argument("--command-humans", type=int, default=20, help="humans of the whole command")
     parser.add_argument(
+        "--baseline", type=Path, help="a folder with another version's embody and facecore, run alternately"
+    )
+    parser.add_argument(
         "--skip",
         nargs="*",
         default=[],
@@ -320,7 +343,7 @@ def main():
         "threading_layer_forced": numba.config.THREADING_LAYER,
     }
     if "command" not in args.skip:  # first: before this process holds the model and the cores
-        report["command"] = command(args.command_humans, args.t, args.rounds)
+        report["command"] = command(args.command_humans, args.t, args.rounds, args.baseline)
     if "timeline" not in args.skip:
         report["timeline"] = timeline(args.t, args.command_humans)
     model = facecore.load_model()
@@ -356,13 +379,15 @@ def main():
                         f"  {stage:>27}: {numbers['median_ms']:8.1f} / {numbers['p90_ms']:8.1f} ms (n={numbers['n']})"
                     )
         elif name == "command":
-            walls = ", ".join(
-                f"{r['wall_s']:.2f} (load {r['load_average_before']:.1f})" for r in value["runs"]
-            )
-            print(
-                f"  embody crowd --humans {value['humans']} -t {args.t}: median {value['median_s']:.2f} s, "
-                f"p90 {value['p90_s']:.2f} s, {value['cpu_median_s']:.2f} CPU s  [{walls}]"
-            )
+            for version, numbers in value["versions"].items():
+                walls = ", ".join(
+                    f"{r['wall_s']:.2f} (load {r['load_average_before']:.1f})" for r in numbers["runs"]
+                )
+                print(
+                    f"  embody crowd --humans {value['humans']} -t {args.t}, {version}: median "
+                    f"{numbers['median_s']:.2f} s, p90 {numbers['p90_s']:.2f} s, "
+                    f"{numbers['cpu_median_s']:.2f} CPU s  [{walls}]"
+                )
         elif name == "timeline":
             previous = 0.0
             for item in value["marks"]:
