@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import sys
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,7 @@ import numpy as np
 from .window import EmbodyWindow  # isort: skip  (before Qt: see window.py)
 import facecore  # isort: skip
 from facecore.errors import CancelledError  # isort: skip
-from facecore.prepare import read_input  # isort: skip
+from facecore.prepare import prepare_file  # isort: skip
 from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
 APPLICATION = "embody"
@@ -33,7 +32,9 @@ def application() -> QtWidgets.QApplication:
 
 
 def _model_with_progress(app: QtWidgets.QApplication, terminal=None) -> facecore.FaceModel:
-    """The model built (the first start) behind a dialog that can cancel the build."""
+    """The cached model, or one built behind a dialog that can cancel the build."""
+    if facecore.model.default_model_path().exists():
+        return facecore.load_model()
     dialog = QtWidgets.QProgressDialog("Building the face model (first start only)…", "Cancel", 0, 100)
     dialog.setWindowTitle("embody")
     dialog.setMinimumDuration(0)
@@ -53,22 +54,13 @@ def _model_with_progress(app: QtWidgets.QApplication, terminal=None) -> facecore
         dialog.close()
 
 
-def _faces(human: str | None, artistic: str | None) -> tuple[object, object]:
-    """The faces to open the window on: files, read and checked (the window registers them when
-    needed), or the embedded demo faces."""
+def _faces(human: str | None, artistic: str | None, model) -> tuple[object, object]:
+    """The faces to open the window on: files (registered when needed) or the embedded demo faces."""
     demo_human, demo_artistic = facecore.demo_faces()
     return tuple(
-        demo if path is None else read_input(path)
+        demo if path is None else prepare_file(path, model)
         for path, demo in ((human, demo_human), (artistic, demo_artistic))
     )
-
-
-def _in_thread(function, *args) -> Future:
-    pool = ThreadPoolExecutor(1, thread_name_prefix="embody-open")
-    try:
-        return pool.submit(function, *args)
-    finally:
-        pool.shutdown(wait=False)
 
 
 def open_window(
@@ -83,12 +75,8 @@ def open_window(
     time, reporting also to ``progress(fraction, message)``)."""
     facecore.blend.check_threshold(threshold)
     app = application()
-    if model_path or facecore.model.default_model_path().exists():
-        # read in a thread while the faces are read and the window builds its widgets
-        model = _in_thread(facecore.load_model, model_path)
-    else:
-        model = _model_with_progress(app, progress)
-    window = EmbodyWindow(model, *_faces(human, artistic), threshold)
+    model = facecore.load_model(model_path) if model_path else _model_with_progress(app, progress)
+    window = EmbodyWindow(model, *_faces(human, artistic, model), threshold)
     window.show()
     return window
 

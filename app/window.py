@@ -11,7 +11,6 @@ window keeps what it shows until the new blend is ready, and keeps it for good i
 from __future__ import annotations
 
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 # Everything big is imported before Qt on purpose: once PySide6 is loaded it reads the source of
@@ -37,18 +36,12 @@ SIZE = (1500, 680)
 """The window's size where the screen has room; a smaller screen gets 90 % of it."""
 
 
-def _opening_state(model, human, artistic, threshold: float) -> tuple[WindowState, facecore.Face]:
-    """The window's state and the result it opens on; ``model`` may still be loading (a Future)."""
-    state = WindowState(model.result() if isinstance(model, Future) else model, human, artistic, threshold)
-    return state, state.result()
-
-
 class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
     """Three linked viewports (human, result, artistic) and the threshold slider.
 
     Parameters
     ----------
-    model : FaceModel, or a Future of one (still loading)
+    model : FaceModel
     human, artistic : PreparedFace, FaceInput, Face or Registration
     threshold : float
         The slider's start value in [0, 1].
@@ -56,15 +49,11 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         Where recent files are kept (the user's embody settings by default).
     """
 
-    def __init__(self, model: facecore.FaceModel | Future, human, artistic, threshold=0.5, *, settings=None):
+    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None):
         super().__init__()
         self.setWindowTitle("embody")
         self._fit_screen()
-        # The state (the faces prepared, the blend and its first result) is made in a thread while
-        # the viewports get their OpenGL windows, which VTK makes without holding the GIL.
-        pool = ThreadPoolExecutor(1, thread_name_prefix="embody-open")
-        making = pool.submit(_opening_state, model, human, artistic, threshold)
-        pool.shutdown(wait=False)
+        self.state = WindowState(model, human, artistic, threshold)
         self.recent = RecentFiles(settings if settings is not None else QtCore.QSettings("embody", "embody"))
         self.task: BackgroundTask | None = None
         self.picker: LandmarkPicker | None = None
@@ -88,15 +77,10 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         self.artistic_view.dropped.connect(lambda path: self.open_face("artistic", path))
         layout.addLayout(self._build_controls(central))
         self.setCentralWidget(central)
-        try:
-            self.state, result = making.result()
-        except BaseException:  # a face that cannot be prepared: no OpenGL window may outlive this
-            for view in self.views:
-                view.close()
-            raise
         self._build_menus()
+
         self.human_view.show_face(self.state.shown("human"))
-        self.result_view.show_face(result)
+        self.result_view.show_face(self.state.result())
         self.artistic_view.show_face(self.state.shown("artistic"))
         self._link_cameras()
 

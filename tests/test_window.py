@@ -96,26 +96,6 @@ def test_turning_one_view_turns_and_redraws_them_all(window, qtbot):
     assert {window.result_view, window.artistic_view} <= set(rendered)
 
 
-def test_a_window_whose_state_fails_raises_and_closes_its_views(qtbot, model, demo, settings, monkeypatch):
-    """The state is made in a thread while the views are built; its error reaches the caller, and
-    no view's OpenGL window outlives the window that failed."""
-    import embody.window as window_module
-    from facecore.errors import EmbodyError
-
-    closed, close = [], window_module.FaceView.close
-    monkeypatch.setattr(
-        window_module.FaceView, "close", lambda view: (closed.append(view.title), close(view))[1]
-    )
-
-    def unpreparable(*_):
-        raise EmbodyError("this face cannot be prepared")
-
-    monkeypatch.setattr(window_module, "WindowState", unpreparable)
-    with pytest.raises(EmbodyError, match="cannot be prepared"):
-        EmbodyWindow(model, *demo, settings=settings)
-    assert sorted(closed) == ["artistic (style)", "human (identity)", "result"]
-
-
 def test_what_the_screen_shows_is_what_the_window_renders(window, qtbot):
     """VTK presents each viewport in its own native window: the X screen shows those frames, and
     ``window_pixels`` (the screenshot) is the same picture."""
