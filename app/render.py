@@ -213,6 +213,7 @@ class _CrowdScene:
         from vtkmodules.vtkRenderingCore import vtkLightKit, vtkRenderer, vtkRenderWindow
 
         self.actors = []
+        self._oriented = None  # the last triangles that came out of the orientation pass unchanged
         self.renderer = vtkRenderer()
         self.renderer.SetBackground(*(int(BACKGROUND[i : i + 2], 16) / 255 for i in (1, 3, 5)))
         vtkLightKit().AddLightsToRenderer(self.renderer)
@@ -243,7 +244,7 @@ class _CrowdScene:
         self.actors.append(actor)
 
     def _actor(self, face: facecore.Face):
-        from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+        from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
         from vtkmodules.vtkCommonCore import vtkPoints
         from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
         from vtkmodules.vtkFiltersCore import vtkPolyDataNormals
@@ -266,11 +267,19 @@ class _CrowdScene:
         elif face.vertex_colors is not None:
             colours = np.ascontiguousarray(np.asarray(face.vertex_colors, np.uint8)[:, :3])
             mesh.GetPointData().SetScalars(numpy_to_vtk(colours, deep=True))
+        # pyvista has the triangles oriented consistently first, which changes nothing on a mesh
+        # that already is: once a face's triangles came back as they went in, faces with the same
+        # triangles skip that pass (5 of its 6.5 ms a character).
+        oriented = self._oriented is not None and np.array_equal(triangles, self._oriented)
         normals = vtkPolyDataNormals()
         normals.SetInputData(mesh)
         normals.ComputeCellNormalsOff()
         normals.SplittingOff()
+        normals.SetConsistency(not oriented)
         normals.Update()
+        if not oriented:
+            after = vtk_to_numpy(normals.GetOutput().GetPolys().GetConnectivityArray())
+            self._oriented = triangles if np.array_equal(after, triangles.ravel()) else None
         mapper = vtkPolyDataMapper()
         mapper.SetInputData(normals.GetOutput())
         actor = vtkActor()

@@ -1,6 +1,7 @@
 """`embody crowd` and facecore.crowd: characters equal to the library's blend, files that read
 back, a contact sheet, one-line errors and nothing half-written."""
 
+import dataclasses
 import math
 import os
 import shutil
@@ -490,7 +491,8 @@ def _pyvista_crowd_sheet(faces, titles):
 @pytest.mark.slow
 def test_the_contact_sheet_has_pyvistas_pixels(model, cartoon_style):
     """render_crowd draws with VTK's own classes in a process of its own, as pyvista's plotter
-    drew it: the same pixels for textured characters, vertex colours and the flat skin."""
+    drew it: the same pixels for textured characters, vertex colours, the flat skin and a mesh
+    whose triangles are not all oriented alike."""
     from embody.render import render_crowd
     from facecore import crowd
 
@@ -501,7 +503,10 @@ def test_the_contact_sheet_has_pyvistas_pixels(model, cartoon_style):
     colours = np.random.default_rng(7).integers(0, 256, (len(textured[0].vertices), 3), dtype=np.uint8)
     coloured = [facecore.Face(face.vertices, face.faces, vertex_colors=colours) for face in textured[:2]]
     flat = [facecore.Face(face.vertices, face.faces) for face in textured[:3]]
-    for faces in (textured, coloured, flat):
+    flipped = textured[0].faces.copy()
+    flipped[::7] = flipped[::7, ::-1]  # pyvista orients them again; the sheet must too
+    unoriented = [dataclasses.replace(face, faces=flipped) for face in textured[:2]]
+    for faces in (textured, coloured, flat, unoriented):
         titles = [f"character {i}" for i in range(len(faces))]
         assert np.array_equal(render_crowd(faces, titles), _pyvista_crowd_sheet(faces, titles))
 
