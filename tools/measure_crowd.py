@@ -9,7 +9,7 @@
    facecore, load the model and prepare the style themselves.
 3. Whole crowds of N sampled humans with 1 and 2 workers, alternating, ROUNDS times each, with
    the CPU time they took (this process and the workers).
-4. One crowd with its contact sheet: the rendering and the whole call.
+4. One crowd with its contact sheet: the whole call, and the seconds after its last character.
 5. The whole command, start-up included: ``embody crowd --humans COMMAND_HUMANS -t T -o TMP``
    run ROUNDS times in fresh processes, its wall time (median, p90) and CPU time (the command's
    processes together), with the load average before each run; with ``--baseline DIR``, another
@@ -174,22 +174,26 @@ def startup(model):
 
 
 def sheet(model, style, count, t):
-    """The contact sheet of ``count`` characters: rendering and PNG writing, once."""
+    """One crowd of ``count`` characters with its contact sheet: the whole call, the characters'
+    seconds, and the sheet's own after the last character (drawn by then but for the drawing
+    itself, then its PNG written)."""
     from embody.render import render_crowd
 
     seen = {}
 
-    def timed_render(faces, titles):
-        started = time.perf_counter()
-        image = render_crowd(faces, titles)
-        seen["render_s"] = time.perf_counter() - started
-        return image
+    def progress(fraction, message):
+        if fraction == 1.0:
+            seen["last_character"] = time.perf_counter()
 
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
-        result = crowd.make_crowd(model, style, count, t, Path(folder) / "crowd", sheet=timed_render)
+        result = crowd.make_crowd(
+            model, style, count, t, Path(folder) / "crowd", progress=progress, sheet=render_crowd
+        )
+        finished = time.perf_counter()
         seen["characters_s"] = result.seconds
-        seen["whole_s"] = time.perf_counter() - started
+        seen["whole_s"] = finished - started
+        seen["after_last_character_s"] = finished - seen.pop("last_character")
         seen["sheet_bytes"] = result.sheet.stat().st_size
     return seen
 
