@@ -220,7 +220,7 @@ class LandmarkPicker(QtWidgets.QDialog):
         super().done(result)
 
     def close_views(self) -> None:
-        """Close both plotters before the dialog goes (pyvistaqt crashes at exit otherwise)."""
+        """Close both plotters before the dialog goes (a render window left open crashes at exit otherwise)."""
         for view in (self.reference_view, self.mesh_view):
             if not getattr(view, "_closed", False):
                 view.close()

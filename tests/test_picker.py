@@ -5,7 +5,7 @@ import shutil
 import numpy as np
 import pytest
 
-pytest.importorskip("pyvistaqt")
+pytest.importorskip("PySide6")
 
 import facecore
 from embody.picker import LandmarkPicker
