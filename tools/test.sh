@@ -23,4 +23,10 @@ fi
 
 # The evaluate extra (dlib and its models, a 100 MB download once) so the network observer is tested too.
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test,evaluate]"
+# The window tests' X display outlives pytest: VTK's native windows hold an X connection to the
+# end, and a display stopped under them (pytest-xvfb stops its Xvfb inside pytest) ends the run
+# with Xlib's exit status 1 after every test passed.
+if [ -z "${DISPLAY:-}" ] && command -v xvfb-run >/dev/null; then
+  exec xvfb-run -a -s "-screen 0 1920x1080x24" python3 -m pytest -p no:xvfb "$@"
+fi
 exec python3 -m pytest "$@"
