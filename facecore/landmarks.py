@@ -14,7 +14,7 @@ import numpy as np
 import trimesh
 
 from .reference import Reference
-from .registration import similarity
+from .registration import MIRRORED_LANDMARKS, similarity
 
 MIN_FOR_SUGGESTIONS = 3
 
@@ -44,28 +44,8 @@ _SPECIAL = {
     27: "top of the nose bridge",
 }
 # "Right" and "left" are the person's own, as in the iBUG markup.
-MIRROR = {}
-for _a, _b in (
-    *((i, 16 - i) for i in range(8)),
-    *((17 + i, 26 - i) for i in range(5)),
-    (31, 35),
-    (32, 34),
-    (36, 45),
-    (37, 44),
-    (38, 43),
-    (39, 42),
-    (40, 47),
-    (41, 46),
-    (48, 54),
-    (49, 53),
-    (50, 52),
-    (59, 55),
-    (58, 56),
-    (60, 64),
-    (61, 63),
-    (67, 65),
-):
-    MIRROR[_a], MIRROR[_b] = _b, _a
+MIRROR = {index: int(mirrored) for index, mirrored in enumerate(MIRRORED_LANDMARKS) if mirrored != index}
+"""Each landmark's left/right partner (registration's table; the midline has none)."""
 
 MIDLINE = (8, 27, 28, 29, 30, 33, 51, 57, 62, 66)
 
