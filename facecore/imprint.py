@@ -1,6 +1,8 @@
 """The imprint, embody's default blend (docs/method.md): the human's deformation from the average
-face composed onto the artistic face's own gradients, F̃ = F_h^a · F_c, each triangle taking the
-amount a = min(1, (1 − t) · g) with a gain g highest around the eyes, brows, nose and mouth.
+face composed onto the artistic face's own gradients, each triangle taking the amount
+a = min(1, (1 − t) · g) with a gain g highest around the eyes, brows, nose and mouth, after the
+artistic gradient has given up h(t) · a of its part in the human space:
+F̃ = exp(a ω) · (I + a (S − I)) · (F_c + h(t) · a · (F_c° − F_c)).
 
 ``ImprintStyle`` is what it needs of one artistic face, ``Imprint`` of one human into it; the
 per-update work is one fused kernel (``rotations.imprint_gradients``).
@@ -18,7 +20,13 @@ from .rotations import imprint_gradients
 IMPRINT_GAIN = 10.0
 """How many times sooner than the head's outline the inner face takes the human's deformation."""
 HUMANISE_SHARE = 0.5
-"""How much of the artistic face's part in the human space a triangle gives up, at full amount."""
+"""How much of the artistic face's part in the human space a triangle gives up, at full amount,
+as t leaves 1 (small changes)."""
+HUMANISE_SHARE_AT_ZERO = 0.5
+"""The same at t = 0."""
+HUMANISE_POWER = 2.0
+"""How the share grows between the two as t falls: h(t) = HUMANISE_SHARE + (HUMANISE_SHARE_AT_ZERO
+− HUMANISE_SHARE) · (1 − t)^HUMANISE_POWER."""
 IMPRINT_REACH = 0.2
 """Reach of the gain around the inner-face landmarks, in inter-ocular distances."""
 INNER_FACE_LANDMARKS = slice(17, 68)
@@ -46,6 +54,22 @@ def imprint_gains(reference, average: np.ndarray, gain: float = IMPRINT_GAIN) ->
     interocular = np.linalg.norm(eyes[0] - eyes[1])
     nearest = _nearest_distances(average[reference.faces].mean(axis=1), marks[INNER_FACE_LANDMARKS])
     return 1.0 + gain * np.exp(-((nearest / interocular / IMPRINT_REACH) ** 2))
+
+
+def humanise_share(
+    t: float,
+    share: float | None = None,
+    at_zero: float | None = None,
+    power: float | None = None,
+) -> float:
+    """The humanising share h(t) = share + (at_zero − share) · (1 − t)^power, non-increasing in t.
+
+    The arguments default to ``HUMANISE_SHARE``, ``HUMANISE_SHARE_AT_ZERO`` and ``HUMANISE_POWER``.
+    """
+    share = HUMANISE_SHARE if share is None else share
+    at_zero = HUMANISE_SHARE_AT_ZERO if at_zero is None else at_zero
+    power = HUMANISE_POWER if power is None else power
+    return share + (at_zero - share) * (1.0 - t) ** power
 
 
 @numba.njit(cache=True, nogil=True)
@@ -81,9 +105,9 @@ class ImprintStyle:
     span_rotation, span_stretch : (T, 3), (T, 6) float64
         The artistic features' part in the human space, relative to its mean (the projection's
         reconstruction).
-    base_change : (T, 3, 3) float64
-        ``HUMANISE_SHARE`` of the way from F_c to the humanised gradient F_c°, the artistic
-        features less their part in the human space.
+    humanise_change : (T, 3, 3) float64
+        The whole way from F_c to the humanised gradient F_c°, the artistic features less their
+        part in the human space: Δ = F_c° − F_c (the kernel takes h(t) · a of it).
     """
 
     def __init__(self, model: FaceModel, features: GeometryFeatures):
@@ -99,7 +123,7 @@ class ImprintStyle:
         humanised = GeometryFeatures(
             features.log_rotation - self.span_rotation, features.stretch - self.span_stretch
         )
-        self.base_change = HUMANISE_SHARE * (humanised.gradients() - self.gradients)
+        self.humanise_change = humanised.gradients() - self.gradients
 
 
 class Imprint:
@@ -111,6 +135,14 @@ class Imprint:
     vertices : (n, 3) float64
         The human, in the reference topology.
     style : ImprintStyle
+
+    Attributes
+    ----------
+    share : tuple of float
+        ``HUMANISE_SHARE``, ``HUMANISE_SHARE_AT_ZERO`` and ``HUMANISE_POWER`` when it was made.
+    full_base, full_change : (T, 3, 3) float64
+        The human's whole deformation M = exp(ω) S times F_c and times Δ: the product where a
+        has reached 1 is ``full_base + h(t) · full_change``.
     """
 
     def __init__(self, model: FaceModel, vertices: np.ndarray, style: ImprintStyle):
@@ -120,19 +152,24 @@ class Imprint:
         self.style = style
         self.rotation = np.ascontiguousarray(human.log_rotation)
         self.stretch = np.ascontiguousarray(human.stretch)
-        self.full_both = human.gradients() @ (style.gradients + style.base_change)
+        self.share = (HUMANISE_SHARE, HUMANISE_SHARE_AT_ZERO, HUMANISE_POWER)
+        whole = human.gradients()
+        self.full_base = whole @ style.gradients
+        self.full_change = whole @ style.humanise_change
 
     def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
         """The result's gradients (T, 3, 3) at t, written into ``out``."""
         style = self.style
         return imprint_gradients(
             t,
+            humanise_share(t, *self.share),
             self.rotation,
             self.stretch,
             style.gains,
             style.gradients,
-            style.base_change,
-            self.full_both,
+            style.humanise_change,
+            self.full_base,
+            self.full_change,
             out,
         )
 

@@ -349,23 +349,28 @@ def _scaled_gradient(s, wx, wy, wz, sxx, syy, szz, sxy, sxz, syz):
 
 
 @numba.njit(cache=True, fastmath=True)
-def imprint_gradients(t, rotvecs, stretches, gains, base, base_change, full_both, out):
+def imprint_gradients(t, share, rotvecs, stretches, gains, base, change, full_base, full_change, out):
     """The imprint's per-update kernel, written into ``out`` (T, 3, 3).
 
     Per triangle, with a = min(1, (1 − t) · gain): the human's deformation from the average face
     (ω, S) scaled by a, exp(a ω) · (I + a (S − I)), applied on top of the artistic gradient moved
-    by a · base_change toward its humanised form. Where a has reached 1 (the inner face, soon
-    after t leaves 1) the product is read, precomputed, from ``full_both``.
+    by share · a · change toward its humanised form. Where a has reached 1 (the inner face, soon
+    after t leaves 1) the product is read from the two precomputed products at a = 1:
+    full_base + share · full_change.
 
     Parameters
     ----------
     t : float
+    share : float
+        The humanising share at t (``imprint.humanise_share``).
     rotvecs : (T, 3) float64
     stretches : (T, 6) float64
         Symmetric factors as xx, yy, zz, xy, xz, yz.
     gains : (T,) float64
-    base, base_change, full_both : (T, 3, 3) float64
-        The artistic gradient and its change at a = 1; the product at a = 1.
+    base, change : (T, 3, 3) float64
+        The artistic gradient F_c and the whole way to its humanised form, F_c° − F_c.
+    full_base, full_change : (T, 3, 3) float64
+        The human's deformation at a = 1 times ``base`` and times ``change``.
     out : (T, 3, 3) float64
     """
     rest = 1.0 - t
@@ -374,7 +379,7 @@ def imprint_gradients(t, rotvecs, stretches, gains, base, base_change, full_both
         if a >= 1.0:
             for i in range(3):
                 for j in range(3):
-                    out[k, i, j] = full_both[k, i, j]
+                    out[k, i, j] = full_base[k, i, j] + share * full_change[k, i, j]
             continue
         h = _scaled_gradient(
             a,
@@ -388,12 +393,13 @@ def imprint_gradients(t, rotvecs, stretches, gains, base, base_change, full_both
             stretches[k, 4],
             stretches[k, 5],
         )
+        b = share * a
         for i in range(3):
             h0, h1, h2 = h[3 * i], h[3 * i + 1], h[3 * i + 2]
             for j in range(3):
                 out[k, i, j] = (
-                    h0 * (base[k, 0, j] + a * base_change[k, 0, j])
-                    + h1 * (base[k, 1, j] + a * base_change[k, 1, j])
-                    + h2 * (base[k, 2, j] + a * base_change[k, 2, j])
+                    h0 * (base[k, 0, j] + b * change[k, 0, j])
+                    + h1 * (base[k, 1, j] + b * change[k, 1, j])
+                    + h2 * (base[k, 2, j] + b * change[k, 2, j])
                 )
     return out

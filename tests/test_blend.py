@@ -134,7 +134,7 @@ def test_imprint_gains_are_highest_on_the_inner_face(model, reference):
 
 
 def test_imprint_kernel_composes_the_scaled_human_change_onto_the_humanised_artistic_gradient(imprint, model):
-    from facecore.imprint import HUMANISE_SHARE
+    from facecore.imprint import humanise_share
 
     style, human = imprint.style.imprint, model.identity_features(imprint.human.vertices)
     identity = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
@@ -146,10 +146,25 @@ def test_imprint_kernel_composes_the_scaled_human_change_onto_the_humanised_arti
     for t in (1.0, 0.93, 0.7, 0.0):
         a = np.minimum(1.0, (1 - t) * style.gains)[:, None]
         scaled = GeometryFeatures(a * human.log_rotation, identity + a * (human.stretch - identity))
-        base = artistic.gradients() + HUMANISE_SHARE * a[:, :, None] * (
+        base = artistic.gradients() + humanise_share(t) * a[:, :, None] * (
             humanised.gradients() - artistic.gradients()
         )
         assert np.allclose(imprint._imprint.gradients(t, out), scaled.gradients() @ base, atol=1e-12)
+
+
+def test_imprint_humanising_share_grows_as_t_falls():
+    """The share of the artistic face's part in the human space given up: HUMANISE_SHARE as t
+    leaves 1, HUMANISE_SHARE_AT_ZERO at t = 0, never falling as t falls (so the share times a
+    stays monotonic in t); with a larger share at 0 it grows."""
+    from facecore.imprint import HUMANISE_SHARE, HUMANISE_SHARE_AT_ZERO, humanise_share
+
+    assert humanise_share(1.0) == HUMANISE_SHARE
+    assert humanise_share(0.0) == HUMANISE_SHARE_AT_ZERO >= HUMANISE_SHARE
+    ts = np.linspace(1.0, 0.0, 41)
+    assert np.all(np.diff([humanise_share(t) for t in ts]) >= 0)
+    growing = np.array([humanise_share(t, 0.5, 1.0, 2.0) for t in ts])
+    assert growing[0] == 0.5 and growing[-1] == 1.0 and np.all(np.diff(growing) > 0)
+    assert humanise_share(0.9, 0.5, 1.0, 2.0) < 0.51  # small changes keep the half share
 
 
 def test_imprint_gives_up_only_the_artistic_part_in_the_human_space(imprint, model):

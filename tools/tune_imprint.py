@@ -5,7 +5,8 @@ embedded demo cartoon, the demo goblin mesh, and four of the eight creature head
 lugaru_rabbit, gsimone_suzanne, panda3d_panda_classic). The demo cartoon and alien meshes and the
 other four heads (frankie, lugaru_wolf, kivy_suzanne, panda3d_panda) are held out. Each variant is judged at equal geometric style retention by the evaluation's proportion
 observer and, with the evaluate extra installed, by the face-recognition network (the same
-three-alternative trials), beside the baselines.
+three-alternative trials), beside the baselines. The imprint's rows all have the shipped gain
+(``IMPRINT_GAIN``) and differ in the humanising share h(t); the shipped one is marked.
 
     python tools/tune_imprint.py            # about 15 minutes on 2 cores (4 without the network)
 """
@@ -91,18 +92,38 @@ def gains(model, gain: float) -> np.ndarray:
     return imprint_gains(model.reference, model.average, gain)
 
 
-def with_humanise_share(share: float):
-    """The imprint as shipped but giving up another share of the artistic face's in-span part."""
+def with_humanise_share(share: float, at_zero: float | None = None, power: float = 1.0):
+    """The imprint with another humanising share h(t) = share + (at_zero − share) · (1 − t)^power
+    (constant if ``at_zero`` is None)."""
+    at_zero = share if at_zero is None else at_zero
+    names = ("HUMANISE_SHARE", "HUMANISE_SHARE_AT_ZERO", "HUMANISE_POWER")
 
     def blend(model, human, artistic):
-        saved = imprinting.HUMANISE_SHARE
-        imprinting.HUMANISE_SHARE = share
+        saved = [getattr(imprinting, name) for name in names]
+        for name, value in zip(names, (share, at_zero, power)):
+            setattr(imprinting, name, value)
         try:
             return IdentityBlend(model, human, artistic).vertices_at
         finally:
-            imprinting.HUMANISE_SHARE = saved
+            for name, value in zip(names, saved):
+                setattr(imprinting, name, value)
 
     return blend
+
+
+def share_label(share: float, at_zero: float | None = None, power: float = 1.0) -> str:
+    """``imprint, humanising share …`` for the tables, marked where it is the shipped setting."""
+    at_zero = share if at_zero is None else at_zero
+    words = {2.0: "²", 3.0: "³"}
+    text = (
+        f"{share:g}"
+        if at_zero == share
+        else f"{share:g} + {at_zero - share:g} (1 − t){words.get(power, f'^{power:g}')}"
+    )
+    shipped = (share, at_zero) == (imprinting.HUMANISE_SHARE, imprinting.HUMANISE_SHARE_AT_ZERO) and (
+        share == at_zero or power == imprinting.HUMANISE_POWER
+    )
+    return f"imprint, humanising share {text}" + (" (shipped)" if shipped else "")
 
 
 def variants(model) -> dict:
@@ -117,8 +138,8 @@ def variants(model) -> dict:
         table[f"compose, inner face first (gain {gain:g}), no humanising"] = lambda pair, t, g=g: (
             pair.composed(np.minimum(1.0, (1.0 - t) * g))
         )
-    for share in (0.0, 1.0):
-        table[f"imprint, humanising share {share:g}"] = with_humanise_share(share)
+    for setting in ((0.5,), (0.5, 1.0, 2.0), (0.5, 1.0, 3.0), (0.0,), (1.0,)):
+        table[share_label(*setting)] = with_humanise_share(*setting)
     return table
 
 
@@ -145,7 +166,6 @@ def main() -> None:
     methods = {
         "linear interpolation": "linear",
         "deformation transfer": "transfer",
-        f"imprint as shipped (gain {imprinting.IMPRINT_GAIN:g}, humanising share {imprinting.HUMANISE_SHARE:g})": "imprint",
         **variants(model),
     }
     curves = {}
