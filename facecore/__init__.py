@@ -8,6 +8,7 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 >>> blend = facecore.IdentityBlend(model, human, artistic)
 >>> result = blend.at(0.4)                          # a Face
 >>> facecore.save_obj(result, "character.obj")
+>>> facecore.save_glb(result, "character.glb")      # glTF binary, in metres; targets= adds morph targets
 >>> goblin = facecore.prepare_file("goblin.ply", model)   # any topology, with its landmark sidecar
 >>> style = facecore.Style(model, goblin)                  # prepared once for many humans
 >>> facecore.IdentityBlend(model, human, style).at(0.4)    # on the goblin's own mesh
@@ -30,6 +31,7 @@ from .errors import (
     TopologyError,
 )
 from .frames import Frame
+from .gltf import save_glb
 from .meshio import Face, load_face, save_obj
 from .model import FaceModel, build_model, load_model, save_model
 from .prepare import FaceInput, PreparedFace, prepare, prepare_file, read_input
@@ -71,6 +73,7 @@ __all__ = [
     "read_input",
     "read_landmarks",
     "register",
+    "save_glb",
     "save_model",
     "save_obj",
 ]

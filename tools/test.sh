@@ -23,6 +23,21 @@ fi
 
 # The evaluate extra (dlib and its models, a 100 MB download once) so the network observer is tested too.
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test,evaluate]"
+# The Khronos glTF-Validator the GLB tests run (tests/test_gltf.py through tools/validate_gltf.js),
+# from npm into a git-ignored folder; a 0.4 MB package, installed once (a second run only checks it).
+GLTF_VALIDATOR_VERSION=2.0.0-dev.3.10
+if ! grep -qs "\"version\": \"$GLTF_VALIDATOR_VERSION\"" .ci/node/node_modules/gltf-validator/package.json; then
+  if ! command -v npm >/dev/null && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    echo "installing Debian packages: nodejs npm"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq --no-install-recommends nodejs npm >/dev/null
+  fi
+  if command -v npm >/dev/null; then
+    npm install --prefix .ci/node --no-save --no-audit --no-fund --loglevel=error \
+      "gltf-validator@$GLTF_VALIDATOR_VERSION"
+  fi
+fi
 # The window tests' X display outlives pytest: VTK's native windows hold an X connection to the
 # end, and a display stopped under them (pytest-xvfb stops its Xvfb inside pytest) ends the run
 # with Xlib's exit status 1 after every test passed.
