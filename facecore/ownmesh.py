@@ -429,6 +429,26 @@ class OwnMeshTransfer:
         )
         return out
 
+    def carry(self, displacements: np.ndarray) -> np.ndarray:
+        """Local displacements (k, 9409, 3), e.g. expression shapes, on the artist's vertices.
+
+        Unlike :meth:`vertices`, nothing is averaged or smoothed: an expression is as local as a
+        lid's edge, and the identity change's averaging would blur it away. Rigid parts (eyeballs,
+        teeth) move as one, with their region's mean.
+
+        Returns
+        -------
+        displacements : (k, n_artist, 3) float64
+            Canonical frame.
+        """
+        count = displacements.shape[0]
+        columns = np.ascontiguousarray(displacements.transpose(1, 0, 2).reshape(displacements.shape[1], -1))
+        moved = self.matrix @ columns
+        rigid = self.part_of >= 0
+        if rigid.any():
+            moved[rigid] = (self.part_rows @ columns)[self.part_of[rigid]]
+        return moved[self.welded].reshape(-1, count, 3).transpose(1, 0, 2)
+
     def vertices(self, displacement: np.ndarray) -> np.ndarray:
         """The artist mesh's vertices (n_artist, 3), in its own units and frame, for a canonical
         reference displacement (9409, 3)."""

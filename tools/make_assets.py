@@ -1,7 +1,8 @@
 """Build the product's shipped face data from the ICT-FaceKit subset.
 
 Development tool, run once by a developer: ``python tools/make_assets.py [ICT_DIR]``.
-The product itself never reads ``ICT_DIR``; it reads ``assets/ict_face.npz``.
+The product itself never reads ``ICT_DIR``; it reads ``assets/ict_face.npz`` and
+``assets/ict_expressions.npz``.
 """
 
 import re
@@ -71,9 +72,17 @@ def main(ict_dir):
         uv=vertex_uv.astype(np.float32),
         landmarks=landmark_indices(ict_dir / "README.md"),
     )
+    # The expressions are a file of their own: ict_face.npz's fingerprint keys every model cache,
+    # and the expressions do not change the model.
+    np.savez_compressed(
+        out / "ict_expressions.npz",
+        names=np.array([str(name) for name in shapes["expression_names"]]),
+        deltas=shapes["expression"][:, :FACE_VERTICES].astype(np.float32),
+    )
     shutil.copyfile(ict_dir / "LICENSE", out / "ICT-FaceKit-LICENSE.txt")
     shutil.copyfile(ict_dir / "CREDITS.md", out / "ICT-FaceKit-CREDITS.md")
-    print(f"wrote {out / 'ict_face.npz'} ({(out / 'ict_face.npz').stat().st_size / 1e6:.1f} MB)")
+    for name in ("ict_face.npz", "ict_expressions.npz"):
+        print(f"wrote {out / name} ({(out / name).stat().st_size / 1e6:.1f} MB)")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,683 @@
+"""Expressions: ICT-FaceKit's 53 expression shapes carried onto any result by deformation transfer.
+
+Sumner and Popović's deformation transfer, in the gradient space the blend already works in: each
+source expression is a per-triangle deformation S_e of the ICT neutral face (``RestFrames`` of the
+neutral, the gradients of neutral + shape); on a result x, whose own gradients relative to the
+average face are F_x, the expression's gradients are S_e · F_x, and the prefactored Poisson system
+turns them back into positions. A snout or huge eyes then get expressions shaped to them, where
+copying the displacements would not.
+
+Deformation transfer keeps the lids' and lips' turning but not where they meet: a cartoon's eye
+twice as tall as a human's half-closes at eyeBlink = 1. The closing shapes (eyeBlink, and jawOpen
++ mouthClose for the lips) are therefore solved once more with the lid and lip margins pulled
+together by a stiff penalty, a second Cholesky factor of the same system made once per model.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import logging
+import time
+from dataclasses import dataclass, replace
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from .errors import ParameterError
+from .gradients import RestFrames, gradient_operator
+from .reference import FACE_VERTEX_COUNT, asset_path, load_reference
+from .solve import CholeskyFactor
+
+log = logging.getLogger(__name__)
+
+EXPRESSIONS_ASSET = "ict_expressions.npz"
+
+MARGINS = {
+    "eye_right": ((36, 37, 38, 39), (39, 40, 41, 36)),
+    "eye_left": ((42, 43, 44, 45), (45, 46, 47, 42)),
+    "lips": ((60, 61, 62, 63, 64), (64, 65, 66, 67, 60)),
+}
+"""Each closing opening's upper and lower margin, as chains of iBUG landmarks (0-based) the margin
+runs through on the reference mesh."""
+
+CLOSING = {"eyeBlink_R": ("eye_right",), "eyeBlink_L": ("eye_left",), "mouthClose": ("lips",)}
+"""The shapes that close an opening, and which. mouthClose closes the lips together with jawOpen,
+as ARKit defines it: its delta is taken from jawOpen + mouthClose, less jawOpen's."""
+
+CONTACT_WEIGHT = 1e3
+"""The margin penalty's weight, relative to the system's mean diagonal: stiff enough to close the
+lids to a few per cent of their opening, soft enough to leave the factor well conditioned."""
+
+UNFOLD_ROUNDS = 30
+"""Most relaxation rounds spent unfolding a shape (each widens the relaxed region by a ring)."""
+
+RELAX_STEPS = 4
+"""Relaxation steps in each round."""
+
+SLIVER_SHARE = 0.05
+"""Triangles under this share of the median area are slivers, left out of the fold count. The ICT
+mesh has a few at each corner of the mouth (1/20 to 1/60 of the median), where the lips' outer
+and inner surfaces meet: folded on the kit's own neutral face and in its own shapes, they are too
+small to see, and their facing is noise."""
+
+OPEN_SHARE = 0.05
+"""An opening whose neutral gap is under this share of its width is taken as closed already (a
+creature without eye or mouth openings): it is held as it is, not pulled shut."""
+
+
+@functools.lru_cache(maxsize=1)
+def expression_shapes() -> tuple[tuple[str, ...], np.ndarray]:
+    """ICT-FaceKit's expression shapes on the reference face area.
+
+    Returns
+    -------
+    names : tuple of str
+        The 53 ICT names (ARKit's, with ``_L``/``_R`` for the subject's left and right).
+    deltas : (53, 9409, 3) float32
+        Displacements from the ICT neutral face, centimetres (read-only).
+    """
+    with np.load(asset_path(EXPRESSIONS_ASSET).open("rb")) as data:
+        names = tuple(str(name) for name in data["names"])
+        deltas = data["deltas"]
+    deltas.setflags(write=False)
+    return names, deltas
+
+
+@dataclass(frozen=True)
+class Margin:
+    """One opening's margins: each upper-margin vertex paired with a point on the lower margin.
+
+    Attributes
+    ----------
+    name : str
+    upper : (p,) int64
+        Upper-margin vertices (corners left out).
+    lower : (p, 2) int64, weights : (p, 2) float64
+        The lower-margin segment each pairs with, and the point on it.
+    direction : (p, 3) float64
+        Unit opening direction of each pair (upper minus lower on the open ICT face), along which a
+        crossing is measured.
+    width : float
+        Corner to corner on the ICT neutral, centimetres.
+    """
+
+    name: str
+    upper: np.ndarray
+    lower: np.ndarray
+    weights: np.ndarray
+    direction: np.ndarray
+    width: float
+
+    def differences(self, vertices: np.ndarray) -> np.ndarray:
+        """Upper minus paired lower point, (..., p, 3), for vertices (..., n, 3)."""
+        lower = (
+            vertices[..., self.lower[:, 0], :] * self.weights[:, :1]
+            + vertices[..., self.lower[:, 1], :] * self.weights[:, 1:]
+        )
+        return vertices[..., self.upper, :] - lower
+
+    def gap(self, vertices: np.ndarray) -> np.ndarray:
+        """Signed gap of each pair along its opening direction, (..., p)."""
+        return np.einsum("...pc,pc->...p", self.differences(vertices), self.direction)
+
+
+def _edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    edges = np.unique(np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1), axis=0)
+    lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    graph = sp.coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(len(vertices),) * 2).tocsr()
+    return graph + graph.T
+
+
+def _chain(graph: sp.csr_matrix, landmarks: np.ndarray, chain: tuple[int, ...]) -> np.ndarray:
+    """The shortest edge path through the landmarks of a chain, in order."""
+    path = [int(landmarks[chain[0]])]
+    for start, end in itertools.pairwise(chain):
+        _, previous = dijkstra(graph, indices=landmarks[start], return_predecessors=True)
+        leg = [int(landmarks[end])]
+        while leg[-1] != landmarks[start]:
+            leg.append(int(previous[leg[-1]]))
+        path += leg[::-1][1:]
+    return np.array(path, np.int64)
+
+
+def _fractions(path: np.ndarray, points: np.ndarray) -> np.ndarray:
+    lengths = np.linalg.norm(np.diff(points[path], axis=0), axis=1)
+    return np.r_[0.0, np.cumsum(lengths)] / lengths.sum()
+
+
+def _pair(upper: np.ndarray, lower: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The point of the lower margin as far along it, corner to corner, as each upper vertex is
+    along the upper margin: its segment and weights. Both margins run between the same corners,
+    the upper from the first to the second, the lower back."""
+    lower = lower[::-1]
+    along = _fractions(upper, points)[1:-1]
+    stops = _fractions(lower, points)
+    segment = np.clip(np.searchsorted(stops, along) - 1, 0, len(lower) - 2)
+    share = (along - stops[segment]) / (stops[segment + 1] - stops[segment])
+    return np.stack([lower[segment], lower[segment + 1]], axis=1), np.stack([1.0 - share, share], axis=1)
+
+
+@functools.lru_cache(maxsize=1)
+def margins() -> tuple[Margin, ...]:
+    """The eyes' and the lips' margins on the reference topology."""
+    reference = load_reference()
+    names, deltas = expression_shapes()
+    neutral = reference.vertices
+    graph = _edge_graph(neutral, reference.faces)
+    # The lips touch on the neutral face: their opening direction is read with the jaw open.
+    opened = neutral + deltas[names.index("jawOpen")]
+    found = []
+    for name, (upper_chain, lower_chain) in MARGINS.items():
+        upper = _chain(graph, reference.landmarks, upper_chain)
+        lower = _chain(graph, reference.landmarks, lower_chain)
+        segments, weights = _pair(upper, lower, neutral)
+        upper = upper[1:-1]
+        shape = opened if name == "lips" else neutral
+        margin = Margin(name, upper, segments, weights, np.zeros((len(upper), 3)), 0.0)
+        difference = margin.differences(shape)
+        direction = difference / np.linalg.norm(difference, axis=1, keepdims=True)
+        corners = reference.landmarks[[upper_chain[0], upper_chain[-1]]]
+        width = float(np.linalg.norm(neutral[corners[0]] - neutral[corners[1]]))
+        found.append(Margin(name, upper, segments, weights, direction, width))
+    return tuple(found)
+
+
+@dataclass(frozen=True)
+class Closure:
+    """How far one opening closes on its closing shape.
+
+    Attributes
+    ----------
+    opening : str
+        ``eye_left``, ``eye_right`` or ``lips``.
+    shape : str
+        The closing shape (for the lips, jawOpen + mouthClose).
+    open_gap : float
+        Mean gap of the open face (for the lips, with the jaw open), in the face's units.
+    closed_gap : float
+        Mean absolute gap at weight 1.
+    crossing : float
+        Deepest crossing (one margin through the other), 0 when none.
+    closable : bool
+        False when the face has no opening there (its neutral gap is all but zero).
+    """
+
+    opening: str
+    shape: str
+    open_gap: float
+    closed_gap: float
+    crossing: float
+    closable: bool
+
+    @property
+    def ratio(self) -> float:
+        """Closed over open gap (0 when the opening is not closable)."""
+        return self.closed_gap / self.open_gap if self.closable and self.open_gap > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class Expressions:
+    """A face's expression shapes.
+
+    Attributes
+    ----------
+    names : tuple of str
+        ICT names, in the kit's order.
+    deltas : (53, n, 3) float64
+        Displacement of each shape at weight 1 from the neutral face.
+    closure : tuple of Closure
+        The eyes' and the lips' closure on their closing shapes.
+    turned : (53,) int64
+        Triangles each shape folds over at weight 1 that were not folded on the neutral face (see
+        :func:`folded`; mouthClose's with the jaw open), slivers left out.
+    seconds : float
+        Time the transfer took.
+    """
+
+    names: tuple[str, ...]
+    deltas: np.ndarray
+    closure: tuple[Closure, ...]
+    turned: np.ndarray
+    seconds: float
+
+    def delta(self, name: str) -> np.ndarray:
+        """One shape's displacement (n, 3)."""
+        if name not in self.names:
+            raise ParameterError(f"unknown expression {name!r}")
+        return self.deltas[self.names.index(name)]
+
+    def carried(self, own_mesh, vertices: np.ndarray) -> Expressions:
+        """The same shapes on an artist's own mesh, unfolded there.
+
+        Parameters
+        ----------
+        own_mesh : OwnMeshTransfer
+        vertices : (n_artist, 3) float64
+            The result on the artist's mesh, canonical frame.
+        """
+        started = time.perf_counter()
+        vertices = np.asarray(vertices, np.float64)
+        faces = np.asarray(own_mesh.mesh.faces, np.int64)
+        posed = vertices[None] + own_mesh.carry(self.deltas)
+        jaw, close = self.names.index("jawOpen"), self.names.index("mouthClose")
+        posed[close] += posed[jaw] - vertices
+        ignore = folded(vertices[None], faces)[0] | slivers(vertices, faces)
+        turned = Unfolder(faces, len(vertices)).unfold(vertices, posed, ignore)
+        deltas = posed - vertices[None]
+        deltas[close] -= deltas[jaw]
+        return replace(
+            self, deltas=deltas, turned=turned, seconds=self.seconds + time.perf_counter() - started
+        )
+
+    def posed(self, vertices: np.ndarray, weights: dict[str, float]) -> np.ndarray:
+        """The face (n, 3) with the named shapes at the given weights added."""
+        out = np.array(vertices, np.float64, copy=True)
+        for name, weight in weights.items():
+            if weight:
+                out += weight * self.delta(name)
+        return out
+
+
+@numba.njit(cache=True, fastmath=True)
+def _change_rows(change, base, rows):
+    """rows[3t + d, 3k + c] = ((S_k − I) F_t)[c, d]: every shape's gradient change, laid out as the
+    gradient operator's rows (one column per shape and coordinate)."""
+    for t in range(base.shape[0]):
+        for k in range(change.shape[0]):
+            for c in range(3):
+                for d in range(3):
+                    rows[3 * t + d, 3 * k + c] = (
+                        change[k, t, c, 0] * base[t, 0, d]
+                        + change[k, t, c, 1] * base[t, 1, d]
+                        + change[k, t, c, 2] * base[t, 2, d]
+                    )
+    return rows
+
+
+@numba.njit(cache=True, fastmath=True)
+def _fold_mask(points, faces, normals, around, out):
+    """out[t] = triangle t faces away from the summed normals at its own corners."""
+    around[:] = 0.0
+    for t in range(faces.shape[0]):
+        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+        u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
+        w0, w1, w2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
+        n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+        normals[t, 0], normals[t, 1], normals[t, 2] = n0, n1, n2
+        for corner in range(3):
+            v = faces[t, corner]
+            around[v, 0] += n0
+            around[v, 1] += n1
+            around[v, 2] += n2
+    for t in range(faces.shape[0]):
+        facing = 0.0
+        for corner in range(3):
+            v = faces[t, corner]
+            facing += (
+                normals[t, 0] * around[v, 0] + normals[t, 1] * around[v, 1] + normals[t, 2] * around[v, 2]
+            )
+        out[t] = facing <= 0.0
+    return out
+
+
+def slivers(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangles (T,) bool far smaller than the face's typical one (``SLIVER_SHARE``)."""
+    corners = vertices[faces]
+    areas = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    return areas < SLIVER_SHARE * np.median(areas)
+
+
+def folded(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Which triangles are folded over, (k, T) bool, in each of k faces (k, n, 3).
+
+    A triangle is folded when it faces away from the summed normals at its own corners: a lip
+    rolling in turns its triangles far from their neutral direction without folding them, while a
+    fold faces against its neighbours.
+    """
+    points = np.ascontiguousarray(points, np.float64)
+    faces = np.ascontiguousarray(faces, np.int64)
+    normals, around = np.empty((len(faces), 3)), np.empty((points.shape[1], 3))
+    out = np.empty((len(points), len(faces)), np.bool_)
+    for k in range(len(points)):
+        _fold_mask(points[k], faces, normals, around, out[k])
+    return out
+
+
+@numba.njit(cache=True, fastmath=True)
+def _facing(points, faces, t, face_indptr, face_indices):
+    """Triangle t's normal against the summed normals at its own corners (negative when folded)."""
+    a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+    n0, n1, n2 = _normal(points, a, b, c)
+    facing = 0.0
+    for corner in range(3):
+        v = faces[t, corner]
+        for j in range(face_indptr[v], face_indptr[v + 1]):
+            f = face_indices[j]
+            m0, m1, m2 = _normal(points, faces[f, 0], faces[f, 1], faces[f, 2])
+            facing += n0 * m0 + n1 * m1 + n2 * m2
+    return facing
+
+
+@numba.njit(cache=True, inline="always")
+def _normal(points, a, b, c):
+    u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
+    w0, w1, w2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
+    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+
+
+@numba.njit(cache=True)
+def _unfold_shape(
+    base, posed, faces, folds, ignore, face_indptr, face_indices, indptr, indices, rounds, steps
+):
+    """Relax one shape's displacement around its folds, a ring wider each round, until none is
+    left; ``folds`` (T,) bool comes in as found and goes out as left. Returns the count left."""
+    n = base.shape[0]
+    region = np.zeros(n, np.bool_)
+    grown = np.zeros(n, np.bool_)
+    displacement = posed - base
+    relaxed = displacement.copy()
+    left = 0
+    for t in range(faces.shape[0]):
+        if folds[t]:
+            left += 1
+    for _ in range(rounds):
+        if left == 0:
+            break
+        for t in range(faces.shape[0]):
+            if folds[t]:
+                for corner in range(3):
+                    region[faces[t, corner]] = True
+        grown[:] = region
+        for v in range(n):
+            if region[v]:
+                for j in range(indptr[v], indptr[v + 1]):
+                    grown[indices[j]] = True
+        region[:] = grown
+        for _ in range(steps):
+            for v in range(n):
+                if region[v]:
+                    count = indptr[v + 1] - indptr[v]
+                    for c in range(3):
+                        total = 0.0
+                        for j in range(indptr[v], indptr[v + 1]):
+                            total += displacement[indices[j], c]
+                        relaxed[v, c] = total / count
+            for v in range(n):
+                if region[v]:
+                    for c in range(3):
+                        displacement[v, c] = relaxed[v, c]
+                        posed[v, c] = base[v, c] + relaxed[v, c]
+        left = 0
+        for v in range(n):
+            if region[v]:
+                for j in range(face_indptr[v], face_indptr[v + 1]):
+                    t = face_indices[j]
+                    folds[t] = not ignore[t] and _facing(posed, faces, t, face_indptr, face_indices) <= 0.0
+        for t in range(faces.shape[0]):
+            if folds[t]:
+                left += 1
+    return left
+
+
+class Unfolder:
+    """Relaxes displaced shapes out of the folds they make, on one topology.
+
+    The ICT shapes themselves fold a few triangles at the mouth's corners and the lids, a
+    transfer carries such folds over, and carrying shapes onto an artist's coarser mesh makes
+    more. Around each fold the displacement is relaxed toward its neighbours' mean, a ring wider
+    each round (``UNFOLD_ROUNDS`` of ``RELAX_STEPS`` steps), until it unfolds.
+
+    Parameters
+    ----------
+    faces : (T, 3) int64
+    count : int
+        Vertices.
+    """
+
+    def __init__(self, faces: np.ndarray, count: int):
+        self.faces = np.ascontiguousarray(faces, np.int64)
+        edges = sp.coo_matrix(
+            (np.ones(3 * len(self.faces)), (self.faces.ravel(), np.roll(self.faces, 1, 1).ravel())),
+            shape=(count, count),
+        )
+        adjacency = ((edges + edges.T) > 0).tocsr()
+        incidence = sp.csr_matrix(
+            (np.ones(3 * len(self.faces)), (self.faces.ravel(), np.repeat(np.arange(len(self.faces)), 3))),
+            shape=(count, len(self.faces)),
+        )
+        self.neighbours = adjacency.indptr.astype(np.int64), adjacency.indices.astype(np.int64)
+        self.incidence = incidence.indptr.astype(np.int64), incidence.indices.astype(np.int64)
+
+    def unfold(self, base: np.ndarray, posed: np.ndarray, ignore: np.ndarray) -> np.ndarray:
+        """Unfold shapes in place.
+
+        Parameters
+        ----------
+        base : (n, 3) float64
+            The neutral face.
+        posed : (k, n, 3) float64
+            Each shape at weight 1; relaxed in place.
+        ignore : (T,) bool
+            Triangles not to count (folded on the neutral face already, or slivers).
+
+        Returns
+        -------
+        folds : (k,) int64
+            Folds left in each shape.
+        """
+        base = np.ascontiguousarray(base, np.float64)
+        ignore = np.ascontiguousarray(ignore, np.bool_)
+        folds = folded(posed, self.faces) & ~ignore
+        left = np.zeros(len(posed), np.int64)
+        for k in np.flatnonzero(folds.any(axis=1)):
+            shape = np.ascontiguousarray(posed[k])
+            left[k] = _unfold_shape(
+                base, shape, self.faces, folds[k], ignore, *self.incidence, *self.neighbours,
+                UNFOLD_ROUNDS, RELAX_STEPS,
+            )  # fmt: skip
+            posed[k] = shape
+        return left
+
+
+class ExpressionTransfer:
+    """Deformation transfer of the ICT expressions onto faces in the reference topology.
+
+    Made once per model: the source deformations, the gradient operator and a second factor of
+    the Poisson system with the margins' contact penalty. :meth:`transfer` then costs one
+    multi-column back-substitution for all 53 shapes, and one more for the closing ones.
+
+    Parameters
+    ----------
+    model : FaceModel
+        Its average face is the rest face of every gradient, as in the blend.
+    """
+
+    def __init__(self, model):
+        reference = load_reference()
+        self.names, shapes = expression_shapes()
+        neutral = reference.vertices
+        source = RestFrames.of(neutral, reference.faces)
+        jaw, close = self.names.index("jawOpen"), self.names.index("mouthClose")
+        # Shape k's deformation of the neutral face; mouthClose's is taken with the jaw open.
+        targets = neutral[None] + shapes.astype(np.float64)
+        targets[close] += shapes[jaw]
+        self.change = np.stack([source.gradients(target) for target in targets]) - np.eye(3)
+        self.faces = reference.faces
+        self._rows = np.empty((3 * len(self.faces), 3 * len(self.names)))
+        self.rest = model.rest
+        self.static = np.abs(shapes).max(axis=2) < 1e-4
+        self.static[close] &= self.static[jaw]
+        operator = gradient_operator(model.average, reference.faces)
+        self.weighted_transpose = (operator.T @ sp.diags(np.repeat(model.rest.areas, 3))).tocsr()
+        laplacian = (self.weighted_transpose @ operator).tocsc()
+        self.factor = CholeskyFactor(laplacian[1:, 1:])
+        self.margins = margins()
+        self.unfolder = Unfolder(self.faces, FACE_VERTEX_COUNT)
+        self.contact = self._contact_rows()
+        weight = CONTACT_WEIGHT * float(laplacian.diagonal().mean())
+        self.contact_weight = weight
+        contact = self.contact[:, 1:]
+        self.contact_factor = CholeskyFactor(laplacian[1:, 1:] + weight * (contact.T @ contact))
+
+    def _contact_rows(self) -> sp.csr_matrix:
+        """(pairs, n) rows taking positions to each margin pair's upper-minus-lower difference."""
+        rows, cols, values, start = [], [], [], 0
+        for margin in self.margins:
+            count = len(margin.upper)
+            index = start + np.arange(count)
+            rows += [index, index, index]
+            cols += [margin.upper, margin.lower[:, 0], margin.lower[:, 1]]
+            values += [np.ones(count), -margin.weights[:, 0], -margin.weights[:, 1]]
+            start += count
+        return sp.csr_matrix(
+            (np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(start, FACE_VERTEX_COUNT),
+        )
+
+    def _right_hand_sides(self, base: np.ndarray) -> np.ndarray:
+        """Gᵀ A (S_e F_x − F_x) for every shape, as columns (n, 3k)."""
+        return self.weighted_transpose @ _change_rows(self.change, base, self._rows)
+
+    def _solve(self, factor: CholeskyFactor, rhs: np.ndarray) -> np.ndarray:
+        columns = rhs.shape[1] // 3
+        solution = np.zeros((FACE_VERTEX_COUNT, rhs.shape[1]))
+        solution[1:] = factor.solve(np.ascontiguousarray(rhs[1:]))
+        return solution.reshape(FACE_VERTEX_COUNT, columns, 3).transpose(1, 0, 2)
+
+    def _anchored(self, deltas: np.ndarray, indices: np.ndarray) -> np.ndarray:
+        """Deltas moved so the vertices the source shape leaves still stay still on average."""
+        still = self.static[indices].astype(np.float64)
+        still[still.sum(axis=1) == 0] = 1.0
+        deltas -= np.einsum("kn,knc->kc", still, deltas)[:, None] / still.sum(axis=1)[:, None, None]
+        return deltas
+
+    def transfer(self, vertices: np.ndarray, unfold: bool = True) -> Expressions:
+        """Every expression shape on one face.
+
+        Parameters
+        ----------
+        vertices : (9409, 3) float64
+            A face in the reference topology (a blend's result, canonical frame).
+        unfold : bool
+            Relax the shapes out of the folds they make here (``Unfolder``); off when they are
+            carried onto an artist's mesh, which is unfolded instead.
+
+        Returns
+        -------
+        Expressions
+        """
+        started = time.perf_counter()
+        vertices = np.asarray(vertices, np.float64)
+        base = self.rest.gradients(vertices)
+        rhs = self._right_hand_sides(base)
+        deltas = self._anchored(self._solve(self.factor, rhs), np.arange(len(self.names)))
+        closure = self._close(vertices, rhs, deltas)
+        jaw, close = self.names.index("jawOpen"), self.names.index("mouthClose")
+        # mouthClose was solved with the jaw open; ARKit's shape is what it adds to jawOpen.
+        # mouthClose is still jawOpen + mouthClose here, as it was solved.
+        posed = vertices[None] + deltas
+        rest_folded = folded(vertices[None], self.faces)[0] | slivers(vertices, self.faces)
+        turned = (
+            self.unfolder.unfold(vertices, posed, rest_folded) if unfold else np.zeros(len(posed), np.int64)
+        )
+        deltas = posed - vertices[None]
+        deltas[close] -= deltas[jaw]
+        return Expressions(self.names, deltas, closure, turned, time.perf_counter() - started)
+
+    def _close(self, vertices: np.ndarray, rhs: np.ndarray, deltas: np.ndarray) -> tuple[Closure, ...]:
+        """Solve the closing shapes again with their margins pulled shut (in place in ``deltas``)."""
+        jaw = self.names.index("jawOpen")
+        shut = [self.names.index(name) for name in CLOSING]
+        openings = {margin.name: margin for margin in self.margins}
+        closable = {}
+        for margin in self.margins:
+            neutral = margin.gap(vertices)
+            opened = margin.gap(vertices + deltas[jaw]) if margin.name == "lips" else neutral
+            closable[margin.name] = float(np.abs(opened).mean()) > OPEN_SHARE * margin.width * _scale(
+                vertices
+            )
+        targets = []
+        for index, name in zip(shut, CLOSING):
+            # Every pair keeps the difference the plain transfer gave it, but the closing ones.
+            target = []
+            for margin in self.margins:
+                difference = margin.differences(vertices + deltas[index])
+                if margin.name in CLOSING[name] and closable[margin.name]:
+                    difference = np.zeros_like(difference)
+                target.append(difference)
+            targets.append(np.vstack(target) - self.contact @ vertices)
+        contact_rhs = np.concatenate(
+            [
+                rhs[:, 3 * index : 3 * index + 3] + self.contact_weight * (self.contact.T @ target)
+                for index, target in zip(shut, targets)
+            ],
+            axis=1,
+        )
+        deltas[shut] = self._anchored(self._solve(self.contact_factor, contact_rhs), np.array(shut))
+        report = []
+        for index, name in zip(shut, CLOSING):
+            for opening in CLOSING[name]:
+                margin = openings[opening]
+                if opening == "lips":
+                    open_gap = np.abs(margin.gap(vertices + deltas[jaw])).mean()
+                    label = "jawOpen + mouthClose"
+                else:
+                    open_gap = np.abs(margin.gap(vertices)).mean()
+                    label = name
+                gap = margin.gap(vertices + deltas[index])
+                report.append(
+                    Closure(
+                        opening,
+                        label,
+                        float(open_gap),
+                        float(np.abs(gap).mean()),
+                        float(max(0.0, -gap.min())),
+                        closable[opening],
+                    )
+                )
+        return tuple(report)
+
+
+def _scale(vertices: np.ndarray) -> float:
+    """The face's size relative to the reference, so margin widths (cm on ICT) fit any face."""
+    reference = load_reference().vertices
+    return float(np.linalg.norm(np.ptp(vertices, axis=0)) / np.linalg.norm(np.ptp(reference, axis=0)))
+
+
+@functools.lru_cache(maxsize=2)
+def transfer_for(model) -> ExpressionTransfer:
+    """The model's expression transfer, made once (0.3–0.5 s)."""
+    return ExpressionTransfer(model)
+
+
+def expressions_at(blend, t: float) -> Expressions:
+    """Every expression shape of a blend's result at threshold t.
+
+    On the artist's own mesh when the blend has one: the shapes are transferred in the reference
+    topology and carried onto the artist's vertices.
+
+    Returns
+    -------
+    Expressions
+        Deltas in the canonical frame (centimetres), for the result's vertices there.
+    """
+    own = blend.own_mesh
+    expressions = transfer_for(blend.model).transfer(blend.vertices_at(t), unfold=own is None)
+    for closure in expressions.closure:
+        if not closure.closable:
+            log.info("%s: no %s opening to close; held as it is", blend.artistic.name, closure.opening)
+        else:
+            log.info(
+                "%s: %s closes to %.0f %% of its opening on %s (deepest crossing %.3g cm)",
+                blend.artistic.name,
+                closure.opening,
+                100 * closure.ratio,
+                closure.shape,
+                closure.crossing,
+            )
+    if own is not None:
+        expressions = expressions.carried(own, own.frame.to_canonical(blend.own_vertices_at(t)))
+    return expressions
