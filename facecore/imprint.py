@@ -23,7 +23,8 @@ HUMANISE_SHARE = 0.5
 """How much of the artistic face's part in the human space a triangle gives up, at full amount,
 as t leaves 1 (small changes)."""
 HUMANISE_SHARE_AT_ZERO = 0.5
-"""The same at t = 0."""
+"""The same at t = 0. The share is constant as shipped: growing it to 1 at t = 0 was measured
+and not kept (docs/method.md, "How it was chosen")."""
 HUMANISE_POWER = 2.0
 """How the share grows between the two as t falls: h(t) = HUMANISE_SHARE + (HUMANISE_SHARE_AT_ZERO
 − HUMANISE_SHARE) · (1 − t)^HUMANISE_POWER."""

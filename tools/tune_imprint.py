@@ -8,7 +8,7 @@ observer and, with the evaluate extra installed, by the face-recognition network
 three-alternative trials), beside the baselines. The imprint's rows all have the shipped gain
 (``IMPRINT_GAIN``) and differ in the humanising share h(t); the shipped one is marked.
 
-    python tools/tune_imprint.py            # about 15 minutes on 2 cores (4 without the network)
+    python tools/tune_imprint.py            # about 17 minutes on 2 cores with the network
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def variants(model) -> dict:
         return pair.added({name: 1.0 - t for name in model.spaces})
 
     table = {
-        "add the deviation, all components x (1 - t)": uniform,
+        "add the deviation, all components × (1 − t)": uniform,
     }
     for gain in (3.0,):
         g = gains(model, gain)
