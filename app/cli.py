@@ -87,7 +87,7 @@ def _output_folder(path) -> None:
     ``check_output_path`` will refuse anyway)."""
     from facecore.errors import OutputError
 
-    if Path(path).suffix.lower() != ".obj" or Path(path).parent.is_dir():
+    if Path(path).suffix.lower() not in (".obj", ".glb") or Path(path).parent.is_dir():
         return
     try:
         Path(path).parent.mkdir(parents=True)
@@ -126,6 +126,27 @@ def _artistic_input(prepared, reference_topology: bool):
     return prepared.face if reference_topology else blend_input(prepared)
 
 
+def _write_glb(blend, args) -> int:
+    import facecore
+
+    expressions = facecore.expressions_at(blend, args.threshold)
+    path = facecore.export_glb(blend, args.threshold, args.output, expressions=expressions)
+    closure = ", ".join(
+        f"{c.opening.replace('_', ' ')} {100 * c.ratio:.0f} %"
+        if c.closable
+        else f"{c.opening.replace('_', ' ')} none"
+        for c in expressions.closure
+    )
+    mesh = "on the artist's own mesh" if blend.own_mesh is not None else "in the reference topology"
+    print(
+        f"wrote {path} {mesh}, in metres (t={args.threshold:g}, {args.mode}; {blend.describe(args.threshold)}), "
+        f"with {len(facecore.arkit.ARKIT_NAMES) - len(facecore.arkit.UNAVAILABLE)} ARKit blendshapes and "
+        f"{len(facecore.arkit.VISEME_NAMES)} visemes; closed gap at full closure: {closure}; "
+        f"expressions made in {expressions.seconds:.2f} s"
+    )
+    return 0
+
+
 def _command_blend(args) -> int:
     import facecore
     from facecore.blend import check_threshold
@@ -137,7 +158,13 @@ def _command_blend(args) -> int:
     if not args.demo and (args.human is None or args.artistic is None):
         raise facecore.ParameterError("give both --human and --artistic, or --demo for the embedded faces")
     _output_folder(args.output)
-    facecore.meshio.check_output_path(args.output)
+    glb = Path(args.output).suffix.lower() == ".glb"
+    if Path(args.output).suffix.lower() not in (".obj", ".glb"):
+        raise facecore.OutputError("export path must end in .obj or .glb", args.output)
+    if glb:
+        facecore.gltf.check_glb_path(args.output)
+    else:
+        facecore.meshio.check_output_path(args.output)
     human, artistic = facecore.demo_faces()
     inputs = {
         role: read_input(path) for role, path in (("human", args.human), ("artistic", args.artistic)) if path
@@ -148,6 +175,8 @@ def _command_blend(args) -> int:
     if "artistic" in inputs:
         artistic = _artistic_input(_prepared(inputs["artistic"], model), args.reference_topology)
     blend = facecore.IdentityBlend(model, human, artistic, mode=args.mode, human_hue=args.human_hue)
+    if glb:
+        return _write_glb(blend, args)
     result = blend.at(args.threshold)
     written = facecore.save_obj(
         result, args.output, scale=export_scale(blend.own_mesh is not None, args.units)
@@ -205,6 +234,7 @@ def _command_crowd(args) -> int:
             sheet=render_crowd,
             units=args.units,
             mode=args.mode,
+            format=args.format,
         )
     finally:
         bar.close()
@@ -525,7 +555,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="m",
         help="units of a result in the reference topology (default m; own-mesh results keep the artist's)",
     )
-    blend.add_argument("-o", "--output", required=True, metavar="OUT.obj")
+    blend.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="OUT.obj|OUT.glb",
+        help="an OBJ (with MTL and PNG), or a GLB with ARKit blendshapes and visemes (always in metres)",
+    )
     blend.set_defaults(run=_command_blend)
 
     crowd = commands.add_parser(
@@ -548,6 +584,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=CROWD_MODES,
         default=DEFAULT_MODE,
         help=f"{DEFAULT_MODE} (default) or ie (the paper's identity engineering)",
+    )
+    crowd.add_argument(
+        "--format",
+        choices=("obj", "glb"),
+        default="obj",
+        help="obj (with MTL and PNG; default) or glb (in metres, with ARKit blendshapes and visemes)",
     )
     crowd.add_argument("--workers", type=int, help="processes (default: every core)")
     crowd.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")

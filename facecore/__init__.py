@@ -9,6 +9,7 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 >>> result = blend.at(0.4)                          # a Face
 >>> facecore.save_obj(result, "character.obj")
 >>> facecore.save_glb(result, "character.glb")      # glTF binary, in metres; targets= adds morph targets
+>>> facecore.export_glb(blend, 0.4, "animatable.glb")  # with ARKit blendshapes and visemes
 >>> goblin = facecore.prepare_file("goblin.ply", model)   # any topology, with its landmark sidecar
 >>> style = facecore.Style(model, goblin)                  # prepared once for many humans
 >>> facecore.IdentityBlend(model, human, style).at(0.4)    # on the goblin's own mesh
@@ -30,6 +31,7 @@ from .errors import (
     ParameterError,
     TopologyError,
 )
+from .expressions import Expressions, ExpressionTransfer, export_glb, expressions_at
 from .frames import Frame
 from .gltf import save_glb
 from .meshio import Face, load_face, save_obj
@@ -44,6 +46,8 @@ __all__ = [
     "MODES",
     "DatasetError",
     "EmbodyError",
+    "ExpressionTransfer",
+    "Expressions",
     "Face",
     "FaceInput",
     "FaceModel",
@@ -65,6 +69,8 @@ __all__ = [
     "TopologyError",
     "build_model",
     "demo_faces",
+    "export_glb",
+    "expressions_at",
     "load_face",
     "load_model",
     "load_reference",

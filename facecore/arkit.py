@@ -61,8 +61,14 @@ VISEMES: dict[str, dict[str, float]] = {
 lip-sync drivers find every name)."""
 
 
+SIDEWAYS = ("jawLeft", "jawRight", "mouthLeft", "mouthRight")
+"""ARKit shapes that move the whole jaw or mouth to one side: one ICT shape each, not a half."""
+
+
 def ict_sources(name: str) -> tuple[str, ...]:
     """The ICT shapes an ARKit shape is the sum of: one, or both halves of a split one."""
+    if name in SIDEWAYS:
+        return (name,)
     for side, suffix in (("Left", "_L"), ("Right", "_R")):
         if name.endswith(side):
             return (name[: -len(side)] + suffix,)

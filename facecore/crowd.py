@@ -32,6 +32,7 @@ import numpy as np
 from .blend import DEFAULT_MODE, IdentityBlend, check_threshold
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError, WorkerError
+from .expressions import expressions_at, save_character, transfer_for
 from .frames import export_scale
 from .meshio import (
     MESH_SUFFIXES,
@@ -49,6 +50,7 @@ from .style import as_style
 from .uvlayout import TEXTURE_SIZE, downsample, pad_outside
 
 CROWD_MODES = ("imprint", "ie")
+CROWD_FORMATS = ("obj", "glb")
 CHARACTER_PNG_LEVEL = 1
 """zlib level of the characters' textures and the contact sheet: the fastest that still compresses
 (docs/crowd.md)."""
@@ -151,10 +153,14 @@ class CrowdStyle:
     def texture(self):
         return self.style.texture
 
-    def _character(self, human, tone: np.ndarray | None, t: float) -> Face:
-        t = check_threshold(t)
-        blend = IdentityBlend(self.model, human, self.style, mode=self.mode, human_tone=tone)
-        result = blend.at(t)
+    def blend(self, human, tone: np.ndarray | None = None) -> IdentityBlend:
+        """The blend of one human (a reference-topology Face, Registration or PreparedFace) into
+        the style; ``tone`` a sampled human's skin tone in place of its texture."""
+        return IdentityBlend(self.model, human, self.style, mode=self.mode, human_tone=tone)
+
+    def result(self, blend: IdentityBlend, t: float) -> Face:
+        """A blend's character at t, named, with a texture of its own."""
+        result = blend.at(check_threshold(t))
         texture = result.texture
         if texture is not None and texture is blend.texture_image:
             texture = texture.copy()  # the blend's buffer; the character keeps its own
@@ -165,18 +171,21 @@ class CrowdStyle:
     def character(self, human, t: float) -> Face:
         """The character of one human (a reference-topology Face, Registration or PreparedFace)
         at threshold t: ``IdentityBlend(model, human, style).at(t)``."""
-        return self._character(human, None, t)
+        return self.result(self.blend(human), t)
 
-    def sampled_character(self, index: int, t: float) -> Face:
-        """``character(sampled_human(model, index), t)``, without making the human's 1024² texture."""
+    def sampled_human(self, index: int) -> tuple[Face, np.ndarray | None]:
+        """A held-out sampled human and its skin tone, without making its 1024² texture."""
         reference = self.model.reference
         vertices = held_out_human(reference, index)
         tone = None
         if self.style.texture is not None:
             saturation, value = _saturation_value(_skin_bytes(vertices, self.model, index))
             tone = np.stack([saturation, value])
-        human = Face(vertices, reference.faces, reference.uv, name=f"held-out human {index}")
-        return self._character(human, tone, t)
+        return Face(vertices, reference.faces, reference.uv, name=f"held-out human {index}"), tone
+
+    def sampled_character(self, index: int, t: float) -> Face:
+        """``character(sampled_human(model, index), t)``, without making the human's 1024² texture."""
+        return self.result(self.blend(*self.sampled_human(index)), t)
 
 
 @dataclass(frozen=True)
@@ -186,7 +195,7 @@ class CrowdResult:
     Attributes
     ----------
     characters : tuple of Path
-        Each character's OBJ, in the order of the humans (its MTL and PNG beside it).
+        Each character's OBJ (its MTL and PNG beside it) or GLB, in the order of the humans.
     files : tuple of Path
         Every file written.
     sheet : Path or None
@@ -309,6 +318,7 @@ class _Work:
     png_level: int
     preview: bool
     scale: float
+    format: str
 
 
 _WORK: _Work | None = None
@@ -334,21 +344,31 @@ def _preview(face: Face):
     return face.vertices.astype(np.float32), texture
 
 
+def _canonical(face: Face, blend: IdentityBlend) -> Face:
+    own = blend.own_mesh
+    return face if own is None else face.with_vertices(own.frame.to_canonical(face.vertices))
+
+
 def _make_one(position: int):
     """Make and export the character at ``position``: (position, files written, its preview or
     None, when it was done on the system-wide monotonic clock)."""
     work = _WORK
     human = work.humans[position]
     style = work.style
+    tone = None
     if isinstance(human, int):
-        face = style.sampled_character(human, work.t)
+        human, tone = style.sampled_human(human)
+    elif isinstance(human, Path):
+        human = prepare_file(human, style.model)
+    blend = style.blend(human, tone)
+    face = style.result(blend, work.t)
+    path = work.folder / f"{work.names[position]}.{work.format}"
+    if work.format == "glb":
+        written = [
+            save_character(_canonical(face, blend), expressions_at(blend, work.t), path, work.png_level)
+        ]
     else:
-        if isinstance(human, Path):
-            human = prepare_file(human, style.model)
-        face = style.character(human, work.t)
-    written = save_obj(
-        face, work.folder / f"{work.names[position]}.obj", png_level=work.png_level, scale=work.scale
-    )
+        written = save_obj(face, path, png_level=work.png_level, scale=work.scale)
     return position, written, _preview(face) if work.preview else None, time.monotonic()
 
 
@@ -543,6 +563,7 @@ def make_crowd(
     png_level: int = CHARACTER_PNG_LEVEL,
     units: str = "m",
     mode: str = DEFAULT_MODE,
+    format: str = "obj",
 ) -> CrowdResult:
     """Blend every human into one artistic face at t and export each character.
 
@@ -577,6 +598,9 @@ def make_crowd(
         the artist's own mesh keep the artist's own units and frame.
     mode : {"imprint", "ie"}
         The blend (default the imprint).
+    format : {"obj", "glb"}
+        ``glb``: each character is one ``NAME.glb``, in metres, with ARKit's blendshapes and the
+        visemes as morph targets (``expressions.export_glb``); ``units`` does not apply.
 
     Returns
     -------
@@ -596,6 +620,8 @@ def make_crowd(
     global _WORK
     progress = progress or (lambda fraction, message: None)
     t = check_threshold(t)
+    if format not in CROWD_FORMATS:
+        raise ParameterError(f"a crowd's format must be one of {', '.join(CROWD_FORMATS)}, got {format!r}")
     folder = check_output_folder(output)
     humans = crowd_humans(humans)
     names = _names(humans)
@@ -607,6 +633,8 @@ def make_crowd(
     if style.model is not model:
         raise ParameterError("the prepared style was made for another model")
     scale = export_scale(style.own_mesh is not None, units)
+    if format == "glb":
+        transfer_for(model)  # made once here, for the forked workers to inherit
     workers = max(1, min(int(workers or default_workers()), len(humans) - 1))
     if workers > 1 and not _fork_is_safe():
         workers = 1
@@ -617,7 +645,7 @@ def make_crowd(
         folder.mkdir(exist_ok=True)
         sweep_stale_parts(folder)  # staging folders of crowds that were killed
         staging = temporary_folder(folder)
-        _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None, scale)
+        _WORK = _Work(style, t, humans, names, staging, png_level, sheet is not None, scale, format)
         started = time.monotonic()
         made = _Characters(
             _run(len(humans), workers, progress), len(humans), progress, style, sheet is not None

@@ -19,13 +19,15 @@ import functools
 import itertools
 import logging
 import time
+import weakref
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numba
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
+from .arkit import arkit_targets
 from .errors import ParameterError
 from .gradients import RestFrames, gradient_operator
 from .reference import FACE_VERTEX_COUNT, asset_path, load_reference
@@ -54,14 +56,31 @@ lids to a few per cent of their opening, soft enough to leave the factor well co
 UNFOLD_ROUNDS = 30
 """Most relaxation rounds spent unfolding a shape (each widens the relaxed region by a ring)."""
 
-RELAX_STEPS = 4
+RELAX_STEPS = 8
 """Relaxation steps in each round."""
+
+UNFOLD_PASSES = 3
+"""Most passes of the relaxation, each followed by a check of the whole face."""
 
 SLIVER_SHARE = 0.05
 """Triangles under this share of the median area are slivers, left out of the fold count. The ICT
 mesh has a few at each corner of the mouth (1/20 to 1/60 of the median), where the lips' outer
 and inner surfaces meet: folded on the kit's own neutral face and in its own shapes, they are too
 small to see, and their facing is noise."""
+
+FOLD_COSINE = -0.2
+"""A triangle is folded when the cosine of its normal with the summed normals at its corners is
+under this: clearly facing away from its neighbours."""
+
+CREASE_COSINE = 0.2
+"""Triangles whose cosine is under this on the neutral face sit on a sharp crease (a lid's edge,
+where the surface turns into the socket; a lip's corner): a slight move turns them past
+``FOLD_COSINE`` without any fold, so they are not counted (see :func:`creases`)."""
+
+CONTACT_GAP = 0.03
+"""The gap a closing shape leaves, as a share of the opening's (the lips' with the jaw open): the
+margins meet without quite touching, so the triangles at the corners, squeezed between them, keep
+their facing instead of folding through."""
 
 OPEN_SHARE = 0.05
 """An opening whose neutral gap is under this share of its width is taken as closed already (a
@@ -133,6 +152,8 @@ def _edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
 
 def _chain(graph: sp.csr_matrix, landmarks: np.ndarray, chain: tuple[int, ...]) -> np.ndarray:
     """The shortest edge path through the landmarks of a chain, in order."""
+    from scipy.sparse.csgraph import dijkstra
+
     path = [int(landmarks[chain[0]])]
     for start, end in itertools.pairwise(chain):
         _, previous = dijkstra(graph, indices=landmarks[start], return_predecessors=True)
@@ -264,7 +285,7 @@ class Expressions:
         posed = vertices[None] + own_mesh.carry(self.deltas)
         jaw, close = self.names.index("jawOpen"), self.names.index("mouthClose")
         posed[close] += posed[jaw] - vertices
-        ignore = folded(vertices[None], faces)[0] | slivers(vertices, faces)
+        ignore = creases(vertices, faces)
         turned = Unfolder(faces, len(vertices)).unfold(vertices, posed, ignore)
         deltas = posed - vertices[None]
         deltas[close] -= deltas[jaw]
@@ -298,8 +319,8 @@ def _change_rows(change, base, rows):
 
 
 @numba.njit(cache=True, fastmath=True)
-def _fold_mask(points, faces, normals, around, out):
-    """out[t] = triangle t faces away from the summed normals at its own corners."""
+def _fold_mask(points, faces, normals, around, below, out):
+    """out[t] = the cosine of triangle t's normal with the summed normals at its corners is under ``below``."""
     around[:] = 0.0
     for t in range(faces.shape[0]):
         a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
@@ -313,14 +334,26 @@ def _fold_mask(points, faces, normals, around, out):
             around[v, 1] += n1
             around[v, 2] += n2
     for t in range(faces.shape[0]):
-        facing = 0.0
+        s0, s1, s2 = 0.0, 0.0, 0.0
         for corner in range(3):
             v = faces[t, corner]
-            facing += (
-                normals[t, 0] * around[v, 0] + normals[t, 1] * around[v, 1] + normals[t, 2] * around[v, 2]
-            )
-        out[t] = facing <= 0.0
+            s0 += around[v, 0]
+            s1 += around[v, 1]
+            s2 += around[v, 2]
+        out[t] = _cosine(normals[t, 0], normals[t, 1], normals[t, 2], s0, s1, s2) < below
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _cosine(a0, a1, a2, b0, b1, b2):
+    length = np.sqrt((a0 * a0 + a1 * a1 + a2 * a2) * (b0 * b0 + b1 * b1 + b2 * b2))
+    return (a0 * b0 + a1 * b1 + a2 * b2) / length if length > 0.0 else 1.0
+
+
+def creases(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangles (T,) bool not counted as folds on a face: those on sharp creases
+    (``CREASE_COSINE``) or folded already, and slivers (``SLIVER_SHARE``)."""
+    return folded(vertices[None], faces, CREASE_COSINE)[0] | slivers(vertices, faces)
 
 
 def slivers(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -330,35 +363,38 @@ def slivers(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return areas < SLIVER_SHARE * np.median(areas)
 
 
-def folded(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def folded(points: np.ndarray, faces: np.ndarray, below: float = FOLD_COSINE) -> np.ndarray:
     """Which triangles are folded over, (k, T) bool, in each of k faces (k, n, 3).
 
-    A triangle is folded when it faces away from the summed normals at its own corners: a lip
-    rolling in turns its triangles far from their neutral direction without folding them, while a
-    fold faces against its neighbours.
+    A triangle is folded when it faces away from the summed normals at its own corners
+    (the cosine of the two under ``below``, ``FOLD_COSINE`` by default): a lip rolling in turns its
+    triangles far from their neutral direction without folding them, while a fold faces against
+    its neighbours.
     """
     points = np.ascontiguousarray(points, np.float64)
     faces = np.ascontiguousarray(faces, np.int64)
     normals, around = np.empty((len(faces), 3)), np.empty((points.shape[1], 3))
     out = np.empty((len(points), len(faces)), np.bool_)
     for k in range(len(points)):
-        _fold_mask(points[k], faces, normals, around, out[k])
+        _fold_mask(points[k], faces, normals, around, below, out[k])
     return out
 
 
 @numba.njit(cache=True, fastmath=True)
 def _facing(points, faces, t, face_indptr, face_indices):
-    """Triangle t's normal against the summed normals at its own corners (negative when folded)."""
+    """The cosine of triangle t's normal with the summed normals at its own corners."""
     a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
     n0, n1, n2 = _normal(points, a, b, c)
-    facing = 0.0
+    s0, s1, s2 = 0.0, 0.0, 0.0
     for corner in range(3):
         v = faces[t, corner]
         for j in range(face_indptr[v], face_indptr[v + 1]):
             f = face_indices[j]
             m0, m1, m2 = _normal(points, faces[f, 0], faces[f, 1], faces[f, 2])
-            facing += n0 * m0 + n1 * m1 + n2 * m2
-    return facing
+            s0 += m0
+            s1 += m1
+            s2 += m2
+    return _cosine(n0, n1, n2, s0, s1, s2)
 
 
 @numba.njit(cache=True, inline="always")
@@ -415,7 +451,9 @@ def _unfold_shape(
             if region[v]:
                 for j in range(face_indptr[v], face_indptr[v + 1]):
                     t = face_indices[j]
-                    folds[t] = not ignore[t] and _facing(posed, faces, t, face_indptr, face_indices) <= 0.0
+                    folds[t] = (
+                        not ignore[t] and _facing(posed, faces, t, face_indptr, face_indices) < FOLD_COSINE
+                    )
         for t in range(faces.shape[0]):
             if folds[t]:
                 left += 1
@@ -471,13 +509,20 @@ class Unfolder:
         base = np.ascontiguousarray(base, np.float64)
         ignore = np.ascontiguousarray(ignore, np.bool_)
         folds = folded(posed, self.faces) & ~ignore
-        left = np.zeros(len(posed), np.int64)
-        for k in np.flatnonzero(folds.any(axis=1)):
+        left = folds.sum(axis=1)
+        for k in np.flatnonzero(left):
             shape = np.ascontiguousarray(posed[k])
-            left[k] = _unfold_shape(
-                base, shape, self.faces, folds[k], ignore, *self.incidence, *self.neighbours,
-                UNFOLD_ROUNDS, RELAX_STEPS,
-            )  # fmt: skip
+            # The relaxation rechecks only the triangles at the vertices it moved, while their
+            # neighbours' facing moved too: the whole face is checked again after each pass.
+            for _ in range(UNFOLD_PASSES):
+                _unfold_shape(
+                    base, shape, self.faces, folds[k], ignore, *self.incidence, *self.neighbours,
+                    UNFOLD_ROUNDS, RELAX_STEPS,
+                )  # fmt: skip
+                folds[k] = folded(shape[None], self.faces)[0] & ~ignore
+                left[k] = folds[k].sum()
+                if not left[k]:
+                    break
             posed[k] = shape
         return left
 
@@ -579,7 +624,7 @@ class ExpressionTransfer:
         # mouthClose was solved with the jaw open; ARKit's shape is what it adds to jawOpen.
         # mouthClose is still jawOpen + mouthClose here, as it was solved.
         posed = vertices[None] + deltas
-        rest_folded = folded(vertices[None], self.faces)[0] | slivers(vertices, self.faces)
+        rest_folded = creases(vertices, self.faces)
         turned = (
             self.unfolder.unfold(vertices, posed, rest_folded) if unfold else np.zeros(len(posed), np.int64)
         )
@@ -599,6 +644,7 @@ class ExpressionTransfer:
             closable[margin.name] = float(np.abs(opened).mean()) > OPEN_SHARE * margin.width * _scale(
                 vertices
             )
+        opened_lips = vertices + deltas[jaw]
         targets = []
         for index, name in zip(shut, CLOSING):
             # Every pair keeps the difference the plain transfer gave it, but the closing ones.
@@ -606,7 +652,9 @@ class ExpressionTransfer:
             for margin in self.margins:
                 difference = margin.differences(vertices + deltas[index])
                 if margin.name in CLOSING[name] and closable[margin.name]:
-                    difference = np.zeros_like(difference)
+                    difference = CONTACT_GAP * margin.differences(
+                        vertices if margin.name != "lips" else opened_lips
+                    )
                 target.append(difference)
             targets.append(np.vstack(target) - self.contact @ vertices)
         contact_rhs = np.concatenate(
@@ -647,10 +695,15 @@ def _scale(vertices: np.ndarray) -> float:
     return float(np.linalg.norm(np.ptp(vertices, axis=0)) / np.linalg.norm(np.ptp(reference, axis=0)))
 
 
-@functools.lru_cache(maxsize=2)
+_TRANSFERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def transfer_for(model) -> ExpressionTransfer:
-    """The model's expression transfer, made once (0.3–0.5 s)."""
-    return ExpressionTransfer(model)
+    """The model's expression transfer, made once per model (0.3–0.7 s) and kept while it lives."""
+    transfer = _TRANSFERS.get(model)
+    if transfer is None:
+        transfer = _TRANSFERS[model] = ExpressionTransfer(model)
+    return transfer
 
 
 def expressions_at(blend, t: float) -> Expressions:
@@ -681,3 +734,51 @@ def expressions_at(blend, t: float) -> Expressions:
     if own is not None:
         expressions = expressions.carried(own, own.frame.to_canonical(blend.own_vertices_at(t)))
     return expressions
+
+
+def character_targets(expressions: Expressions, visemes: bool = True) -> dict[str, np.ndarray]:
+    """A result's morph targets by ARKit name, then the visemes (``arkit.arkit_targets``)."""
+    return arkit_targets(expressions.names, expressions.deltas, visemes=visemes)
+
+
+def export_glb(blend, t: float, path, expressions: Expressions | None = None) -> Path:
+    """Write a blend's result at threshold t as an animatable GLB.
+
+    The mesh (on the artist's own mesh when the blend has one) in metres, in the canonical frame
+    (+Y up, facing +Z, as glTF wants), with its texture, and ARKit's blendshapes and the visemes
+    as named morph targets.
+
+    Parameters
+    ----------
+    blend : IdentityBlend
+    t : float
+    path : str or path-like
+        A ``.glb`` file.
+    expressions : Expressions, optional
+        The result's shapes, when they have been made already (``expressions_at(blend, t)``).
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    from .gltf import check_glb_path  # pygltflib only for an export
+
+    path = check_glb_path(path)
+    result = blend.at(t)
+    if blend.own_mesh is not None:
+        result = result.with_vertices(blend.own_mesh.frame.to_canonical(result.vertices))
+    return save_character(result, expressions if expressions is not None else expressions_at(blend, t), path)
+
+
+def save_character(result, expressions: Expressions, path, png_level: int | None = None) -> Path:
+    """Write a result (a Face in the canonical frame, centimetres) and its expression shapes as a
+    GLB with ARKit blendshapes and visemes, in metres (``png_level`` as for ``save_glb``)."""
+    if expressions.deltas.shape[1] != len(result.vertices):
+        raise ParameterError(
+            f"the expressions are for {expressions.deltas.shape[1]} vertices, the result has {len(result.vertices)}"
+        )
+    from .gltf import save_glb
+
+    levels = {} if png_level is None else {"png_level": png_level}
+    return save_glb(result, path, targets=character_targets(expressions), scale=0.01, **levels)

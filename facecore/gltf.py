@@ -28,7 +28,7 @@ import numpy as np
 from . import __version__
 from .errors import OutputError, ParameterError
 from .gradients import VertexNormals
-from .meshio import _SRGB_TO_LINEAR, MATERIAL, Face, _weld, png_bytes, write_files
+from .meshio import _SRGB_TO_LINEAR, MATERIAL, PNG_LEVEL, Face, _weld, png_bytes, write_files
 
 GLB_SUFFIX = ".glb"
 ROUGHNESS = 0.8
@@ -209,7 +209,12 @@ def _unit32(normals: np.ndarray) -> np.ndarray:
     return normals / np.linalg.norm(normals, axis=1, keepdims=True)
 
 
-def glb_bytes(face: Face, targets: Mapping[str, np.ndarray] | None = None, scale: float = 0.01) -> bytes:
+def glb_bytes(
+    face: Face,
+    targets: Mapping[str, np.ndarray] | None = None,
+    scale: float = 0.01,
+    png_level: int = PNG_LEVEL,
+) -> bytes:
     """The GLB file of a face and its morph targets (see :func:`save_glb`), in memory.
 
     Raises
@@ -288,7 +293,7 @@ def glb_bytes(face: Face, targets: Mapping[str, np.ndarray] | None = None, scale
         materials=[material],
     )
     if textured:
-        image = buffer.view(png_bytes(face.texture))
+        image = buffer.view(png_bytes(face.texture, png_level))
         gltf.images = [Image(bufferView=image, mimeType="image/png")]
         gltf.samplers = [Sampler(magFilter=_LINEAR, minFilter=_LINEAR_MIPMAP_LINEAR)]
         gltf.textures = [Texture(source=0, sampler=0)]
@@ -312,6 +317,7 @@ def save_glb(
     *,
     targets: Mapping[str, np.ndarray] | None = None,
     scale: float = 0.01,
+    png_level: int = PNG_LEVEL,
 ) -> Path:
     """Write a face, with its morph targets, as one GLB file (glTF 2.0 binary).
 
@@ -329,6 +335,8 @@ def save_glb(
     scale : float
         Factor on every coordinate and delta: the default 0.01 writes a face modelled in
         centimetres (the reference topology) in metres, as glTF requires.
+    png_level : int
+        zlib level (0–9) of the embedded texture, as for ``save_obj``.
 
     Returns
     -------
@@ -345,7 +353,7 @@ def save_glb(
         ``scale`` is not a positive finite number.
     """
     path = check_glb_path(path)
-    data = glb_bytes(face, targets, float(scale))
+    data = glb_bytes(face, targets, float(scale), png_level)
     try:
         write_files({path: data}, last=path)
     except OSError as error:

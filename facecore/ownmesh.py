@@ -433,8 +433,10 @@ class OwnMeshTransfer:
         """Local displacements (k, 9409, 3), e.g. expression shapes, on the artist's vertices.
 
         Unlike :meth:`vertices`, nothing is averaged or smoothed: an expression is as local as a
-        lid's edge, and the identity change's averaging would blur it away. Rigid parts (eyeballs,
-        teeth) move as one, with their region's mean.
+        lid's edge, and the identity change's averaging would blur it away (four smoothing steps
+        left the demo cartoon head's lid open at 29 % of its gap at eyeBlink = 1 against 18 %
+        unsmoothed, and made 8 folds against 1). Rigid parts (eyeballs, teeth) move as one, with
+        their region's mean.
 
         Returns
         -------

@@ -78,6 +78,19 @@ def turned_and_torn(face, result, weights):
 
 
 @pytest.fixture(scope="session")
+def registered(model):
+    """Every real test head (``tests/heads``) loaded and registered once: name → (face, registration)."""
+    from real_heads import HEADS, head_path
+
+    found = {}
+    for name in HEADS:
+        path = head_path(name)
+        face = facecore.load_face(path)
+        found[name] = face, facecore.register(face, model, path=path)
+    return found
+
+
+@pytest.fixture(scope="session")
 def own_cartoon(reference):
     """The demo cartoon as an artist would bring it: its whole head (face, back of head, neck)
     re-triangulated, plus two eyeball spheres, with its 68 landmarks; and its registration."""

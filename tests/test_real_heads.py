@@ -3,7 +3,7 @@ humans, in their own units, axes, topology (low-poly, split at UV seams) and mat
 
 import numpy as np
 import pytest
-from real_heads import CREATURES, HEADS, head_path, likeness, seam_crack, turned_triangles
+from real_heads import CREATURES, HEADS, likeness, seam_crack, turned_triangles
 
 import facecore
 from facecore import evaluate
@@ -12,17 +12,6 @@ pytestmark = [
     pytest.mark.skipif(not HEADS, reason="the real test heads are not in tests/heads"),
     pytest.mark.slow,
 ]
-
-
-@pytest.fixture(scope="module")
-def registered(model):
-    """Every head loaded and registered once."""
-    found = {}
-    for name in HEADS:
-        path = head_path(name)
-        face = facecore.load_face(path)
-        found[name] = face, facecore.register(face, model, path=path)
-    return found
 
 
 def test_every_head_registers_without_folds_in_its_own_units(registered):

@@ -109,3 +109,42 @@ def test_a_session_round_trip_keeps_the_controls(state, tmp_path):
     session = read_session(write_session(state.session(), tmp_path / "s.embody.json"))
     assert (session.threshold, session.mode, session.human_hue) == (0.375, "ie", 0.5)
     assert session.human is None and session.artistic is None
+
+
+def test_the_pose_adds_the_weighted_targets_only_while_they_are_current(state):
+    from embody.state import TARGET_NAMES, make_targets
+
+    assert len(TARGET_NAMES) == 66 and state.posed_vertices() is None
+    targets = make_targets(state.result_at())
+    assert state.adopt_targets(targets) and state.expressions_current
+    state.set_weight("jawOpen", 0.5)
+    state.set_weight("viseme_aa", 0.25)
+    aa = targets.stack[TARGET_NAMES.index("viseme_aa")]
+    expected = state.result_vertices() + 0.5 * targets.expressions.delta("jawOpen") + 0.25 * aa
+    assert np.allclose(state.posed_vertices(), expected) and np.allclose(state.shown_vertices(), expected)
+    state.set_threshold(0.3)
+    assert not state.expressions_current and state.posed_vertices() is None
+    assert np.array_equal(state.shown_vertices(), state.result_vertices(0.3)), "neutral while stale"
+    assert not state.adopt_targets(targets), "made for t = 0.5"
+    state.neutral()
+    assert not any(state.weights.values())
+    with pytest.raises(ParameterError, match="tongueOut"):
+        state.set_weight("tongueOut", 1.0)
+    with pytest.raises(ParameterError):
+        state.set_weight("jawOpen", 2.0)
+
+
+def test_a_glb_export_reuses_the_current_expressions(state, tmp_path, monkeypatch):
+    import pygltflib
+
+    from embody.state import make_targets
+
+    assert state.adopt_targets(make_targets(state.result_at()))
+
+    def not_again(*_):
+        raise AssertionError("the expressions were made again")
+
+    monkeypatch.setattr(facecore.expressions, "expressions_at", not_again)
+    (written,) = state.export(tmp_path / "c.glb")
+    names = pygltflib.GLTF2().load(str(written)).meshes[0].extras["targetNames"]
+    assert len(names) == 66 and names[0] == "eyeBlinkLeft" and names[-1] == "viseme_U"

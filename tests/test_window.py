@@ -226,6 +226,78 @@ def test_open_and_export_through_the_dialog_code_paths(window, qtbot, tmp_path, 
     )
 
 
+def wait_expressions(window, qtbot, timeout=60_000):
+    qtbot.waitUntil(lambda: window.state.expressions_current, timeout=timeout)
+
+
+def test_the_jaw_slider_poses_the_result_by_the_transferred_delta(window, qtbot):
+    import facecore
+    from embody.state import TARGET_NAMES
+
+    wait_expressions(window, qtbot)
+    assert "ready" in window.posing.status.text()
+    neutral = np.array(window.result_view.points)
+    window.posing.sliders["jawOpen"].setValue(70)
+    jaw = facecore.expressions_at(window.blend, 0.5).delta("jawOpen")
+    assert np.abs(0.7 * jaw).max() > 0.2
+    assert np.allclose(window.result_view.points, neutral + 0.7 * jaw, atol=1e-6)
+    assert window.posing.table.item(TARGET_NAMES.index("jawOpen"), 1).data(0) == pytest.approx(0.7)
+    assert window.posing.table.rowCount() == 66
+    window.posing.sliders["mouthSmileLeft"].setValue(50)
+    weights = window.state.weights
+    assert weights["mouthSmileLeft"] == weights["mouthSmileRight"] == 0.5
+    window.posing.neutral_button.click()
+    assert not any(window.state.weights.values()) and window.posing.sliders["jawOpen"].value() == 0
+    assert np.allclose(window.result_view.points, neutral, atol=1e-9)
+
+
+def test_changing_t_recomputes_the_expressions_and_poses_the_new_result(window, qtbot):
+    import facecore
+
+    wait_expressions(window, qtbot)
+    window.posing.sliders["jawOpen"].setValue(70)
+    window.slider.setValue(200)
+    qtbot.waitUntil(lambda: window._pending is None)
+    assert not window.state.expressions_current and "updating" in window.posing.status.text()
+    assert np.allclose(window.result_view.points, window.blend.vertices_at(0.2)), "neutral while stale"
+    wait_expressions(window, qtbot)
+    expected = facecore.expressions_at(window.blend, 0.2)
+    assert np.allclose(window.state.targets.expressions.deltas, expected.deltas, atol=1e-9)
+    posed = window.blend.vertices_at(0.2) + 0.7 * expected.delta("jawOpen")
+    assert np.allclose(window.result_view.points, posed, atol=1e-6)
+
+
+def test_export_offers_glb_and_writes_the_66_targets(window, qtbot, tmp_path, monkeypatch):
+    import pygltflib
+    from PySide6 import QtWidgets
+
+    import facecore
+
+    offered = []
+
+    def dialog(*args, **kwargs):
+        offered.append(args[3])
+        return str(tmp_path / "face"), "glTF binary (*.glb)"
+
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getSaveFileName", dialog)
+    (written,) = window.export_result()
+    assert written == tmp_path / "face.glb" and offered == ["OBJ (*.obj);;glTF binary (*.glb)"]
+    names = pygltflib.GLTF2().load(str(written)).meshes[0].extras["targetNames"]
+    assert len(names) == 66 and {"eyeBlinkLeft", "viseme_aa"} <= set(names)
+    assert window.state.expressions_current, "the export made them for the pose too"
+
+    def not_again(*_):
+        raise AssertionError("the expressions were made again")
+
+    monkeypatch.setattr(facecore.expressions, "expressions_at", not_again)
+    shown = []
+    monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
+    before = np.array(window.result_view.points)
+    assert window.export_result(str(tmp_path / "missing" / "face.glb")) is None
+    assert shown and "missing" in shown[0]
+    assert np.array_equal(window.result_view.points, before) and window.state.expressions_current
+
+
 def choose_mode(window, mode: str, qtbot=None) -> None:
     """Pick a mode in the box; its blend is made off the GUI thread, so wait for it."""
     window.mode_box.setCurrentIndex(window.mode_box.findData(mode))
@@ -361,15 +433,27 @@ def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(
     assert window.recent_menu.actions()[0].text().startswith("seven.obj")
 
 
-def test_an_own_topology_face_registers_in_the_background(window, qtbot):
+def test_an_own_topology_face_registers_in_the_background_and_poses(window, qtbot):
+    """The panel on the goblin's own mesh: the pose set before it loads waits for its expressions
+    (the reference topology's are never laid on it), then poses it by its own transferred delta."""
+    import facecore
     from facecore.demo import demo_mesh_path
 
+    wait_expressions(window, qtbot)
+    window.posing.sliders["jawOpen"].setValue(70)
     assert window.open_face("artistic", str(demo_mesh_path("goblin")))
     assert window.busy
     wait_loaded(window, qtbot, timeout=120_000)
     assert window.blend.own_mesh is not None
-    assert len(window.result_view.points) == len(window.state.faces["artistic"].registration.source.vertices)
+    count = len(window.state.faces["artistic"].registration.source.vertices)
+    assert len(window.result_view.points) == count
     assert window.state.sources["artistic"].landmarks is not None
+    wait_expressions(window, qtbot)
+    assert window.state.targets.stack.shape[1] == count
+    jaw = facecore.expressions_at(window.blend, 0.5).delta("jawOpen")
+    neutral = window.state.result_vertices()
+    assert np.allclose(window.result_view.points, neutral + 0.7 * jaw, atol=1e-6)
+    assert np.abs(0.7 * jaw).max() > 0.2
 
 
 def test_cancelling_a_registration_keeps_what_was_loaded(window, qtbot):

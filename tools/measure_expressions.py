@@ -17,10 +17,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from real_heads import CREATURES, HUMANS, head_path  # noqa: E402
+
 import facecore  # noqa: E402
 from facecore.demo import demo_mesh_path  # noqa: E402
-from facecore.expressions import expressions_at, folded, slivers, transfer_for  # noqa: E402
-from real_heads import CREATURES, HUMANS, head_path  # noqa: E402
+from facecore.expressions import creases, expressions_at, folded, transfer_for  # noqa: E402
 
 SHEET_POSES = (
     ("neutral", {}),
@@ -54,8 +55,10 @@ def main(argv=None) -> int:
     model = facecore.load_model()
     human, cartoon = facecore.demo_faces()
     transfer = transfer_for(model)
-    print("| style | vertices | lids closed (L / R) | lips closed | deepest crossing | folds | "
-          "53 shapes, median / p90 |")
+    print(
+        "| style | vertices | lids closed (L / R) | lips closed | deepest crossing | folds | "
+        "53 shapes, median / p90 |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|")
     sheet = []
     for name, path in styles():
@@ -69,7 +72,7 @@ def main(argv=None) -> int:
             times.append(time.perf_counter() - started)
         closure = {c.opening: c for c in transfer.transfer(reference_vertices).closure}
 
-        def ratio(opening):
+        def ratio(opening, closure=closure):
             c = closure[opening]
             return f"{100 * c.ratio:.1f} %" if c.closable else "no opening"
 
@@ -80,7 +83,7 @@ def main(argv=None) -> int:
         posed = vertices[None] + expressions.deltas
         close = expressions.names.index("mouthClose")
         posed[close] += expressions.deltas[expressions.names.index("jawOpen")]
-        ignored = folded(vertices[None], result.faces)[0] | slivers(vertices, result.faces)
+        ignored = creases(vertices, result.faces)
         folds = int((folded(posed, result.faces) & ~ignored).sum())
         crossing = max(c.crossing for c in closure.values())
         print(
@@ -95,7 +98,8 @@ def main(argv=None) -> int:
 
 
 def render_sheet(rows, path: Path) -> None:
-    from embody.render import render_sheet as render, save_png
+    from embody.render import render_sheet as render
+    from embody.render import save_png
     from facecore.arkit import VISEMES, ict_sources
 
     faces, titles = [], []
