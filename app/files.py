@@ -1,7 +1,8 @@
 """The window's File and Edit menus and what they do: open a face (from a dialog, a drop, the
 recent list or the demo faces, with the landmark picker for a mesh without landmarks), open and
-save sessions, export the result, undo and redo. The work runs through the window's background
-task; the faces shown stay until the new ones are ready, and for good if anything fails."""
+save sessions, export the result (OBJ, or GLB with its expressions), undo and redo. The work runs
+through the window's background task; the faces shown stay until the new ones are ready, and for
+good if anything fails."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import facecore  # isort: skip
+from facecore.gltf import GLB_SUFFIX  # isort: skip
 from facecore.prepare import read_input  # isort: skip
 from PySide6 import QtGui, QtWidgets  # isort: skip
 
@@ -18,6 +20,7 @@ from .state import ROLES, Loaded
 if TYPE_CHECKING:
     from .picker import LandmarkPicker
 
+EXPORT_FILTER = "OBJ (*.obj);;glTF binary (*.glb)"
 MESH_FILTER = f"Meshes ({' '.join('*' + suffix for suffix in facecore.meshio.MESH_SUFFIXES)});;All files (*)"
 
 
@@ -203,14 +206,20 @@ class FileActions:
         return True
 
     def export_result(self, path: str | None = None) -> list[Path] | None:
-        """Write the result at the current threshold (on the artist's own mesh where it has one)."""
+        """Write the result at the current threshold (on the artist's own mesh where it has one):
+        OBJ, or GLB with the expressions as morph targets."""
         if path is None:
-            path, _ = QtWidgets.QFileDialog.getSaveFileName(
-                self, "Export result", "character.obj", "OBJ (*.obj)"
+            path, chosen = QtWidgets.QFileDialog.getSaveFileName(
+                self, "Export result", "character.obj", EXPORT_FILTER
             )
             if not path:
                 return None
+            if not Path(path).suffix:
+                path += GLB_SUFFIX if GLB_SUFFIX in chosen else ".obj"
         try:
+            if Path(path).suffix.lower() == GLB_SUFFIX:
+                # like the OBJ export, on this thread; the targets the pose uses when current
+                self.posing.settle()
             written = self.state.export(path)
         except Exception as error:
             self._error(error)

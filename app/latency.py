@@ -4,7 +4,9 @@ A drag is simulated by setting the slider as Qt would while the user drags (the 
 down, one step at a time) and letting the event loop run until the result is on screen: the
 core solves, the arrays are written (upload), VTK renders and presents the frame in the
 viewport's native window (render), and Qt paints the slider, the label and the status bar in
-raster (paint). Opening is ``embody app --time-open`` in a fresh process: from its start until every
+raster (paint). An expression drag is the same on the panel's jawOpen slider, once the result's
+expressions are made: the core is then the pose, neutral + Σ weight · target, and the upload has
+no texture. Opening is ``embody app --time-open`` in a fresh process: from its start until every
 viewport has drawn what showing the window asked for, with the model already cached.
 """
 
@@ -19,7 +21,7 @@ import numpy as np
 
 import facecore
 
-from .window import SLIDER_STEPS, EmbodyWindow  # isort: skip  (before Qt: see window.py)
+from .window import EmbodyWindow  # isort: skip  (before Qt: see window.py)
 from .start import application  # isort: skip
 from PySide6 import QtCore, QtWidgets  # isort: skip
 
@@ -32,18 +34,21 @@ def _stats(values) -> dict[str, float]:
     return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90))}
 
 
-def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10) -> dict[str, dict[str, float]]:
-    """Median and p90 per stage of ``steps`` slider steps of ``step`` units, as a drag: every step
-    is the full result (geometry and the 1024² texture)."""
+def drag_latency(
+    window: EmbodyWindow, steps: int = 60, step: int = 10, slider=None
+) -> dict[str, dict[str, float]]:
+    """Median and p90 per stage of ``steps`` steps of ``step`` units of ``slider`` (the threshold's
+    by default, where every step is the full result: geometry and the 1024² texture), as a drag."""
     app = QtWidgets.QApplication.instance()
+    slider = window.slider if slider is None else slider
     samples = {stage: [] for stage in STAGES}
-    start = window.slider.value()
-    window.slider.setSliderDown(True)
+    start = slider.value()
+    slider.setSliderDown(True)
     try:
         for number in range(steps):
-            value = (start + (number + 1) * step) % (SLIDER_STEPS + 1)
+            value = (start + (number + 1) * step) % (slider.maximum() + 1)
             began = time.perf_counter()
-            window.slider.setValue(value)
+            slider.setValue(value)
             shown = time.perf_counter()
             app.processEvents()
             ended = time.perf_counter()
@@ -53,8 +58,18 @@ def drag_latency(window: EmbodyWindow, steps: int = 60, step: int = 10) -> dict[
             samples["paint"].append(ended - shown)
             samples["total"].append(ended - began)
     finally:
-        window.slider.setSliderDown(False)
+        slider.setSliderDown(False)
     return {stage: _stats(values) for stage, values in samples.items()}
+
+
+def expression_latency(window: EmbodyWindow, rounds: int) -> list[dict[str, dict[str, float]]]:
+    """Drags of the jawOpen slider (``drag_latency``) once the result's expressions are made."""
+    app = QtWidgets.QApplication.instance()
+    while not window.state.expressions_current:
+        app.processEvents()
+        time.sleep(0.01)
+    jaw = window.posing.sliders["jawOpen"]
+    return [drag_latency(window, step=3, slider=jaw) for _ in range(rounds)]
 
 
 def report_open(window: EmbodyWindow) -> int:
@@ -121,6 +136,7 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
         report["display"]["result_viewport_px"] = [window.result_view.width(), window.result_view.height()]
         report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
         report["rounds"] = [drag_latency(window) for _ in range(rounds)]
+        report["expression_rounds"] = expression_latency(window, rounds)
         if own_mesh:
             path = str(facecore.demo.demo_mesh_path(own_mesh))
             window.open_face("artistic", path)
@@ -131,6 +147,7 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
                 "name": own_mesh,
                 "vertices": len(window.result_view.points),
                 "rounds": [drag_latency(window) for _ in range(rounds)],
+                "expression_rounds": expression_latency(window, rounds),
             }
     finally:
         window.close()
@@ -152,9 +169,11 @@ def format_window_report(report: dict) -> str:
         "slider event to rendered result, demo pair (reference topology, 1024² texture), full result",
         report["rounds"],
     )
+    rows("expression slider (jawOpen) to rendered pose, demo pair", report["expression_rounds"])
     if "own_mesh" in report:
         own = report["own_mesh"]
         rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices), full result", own["rounds"])
+        rows(f"expression slider on the {own['name']}'s own mesh", own["expression_rounds"])
     opened = report["open"]
     lines.append(
         f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "

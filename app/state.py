@@ -1,10 +1,12 @@
-"""What the window shows, without Qt: the two faces, the blend, the slider, the mode, the hue and
-their undo history.
+"""What the window shows, without Qt: the two faces, the blend, the slider, the mode, the hue, their
+undo history, and the expression pose.
 
 The window draws a ``WindowState`` and forwards its controls to it; tests drive it directly. Work
 that takes seconds (registering a mesh, a new blend) is split into a pure function that makes the
 new parts (``prepare_faces``, ``WindowState.blend_for``), which the window runs off the GUI
-thread, and a quick ``adopt`` that takes them in.
+thread, and a quick ``adopt`` that takes them in. The expressions follow the same split: the GUI
+thread takes the result's vertices (``result_at``), a worker transfers the shapes (``make_targets``)
+and ``adopt_targets`` takes them in if the result is still the one they were made for.
 """
 
 from __future__ import annotations
@@ -17,9 +19,12 @@ from pathlib import Path
 import numpy as np
 
 import facecore
+from facecore.arkit import ARKIT_NAMES, UNAVAILABLE, VISEME_NAMES
 from facecore.blend import DEFAULT_MODE, MODES, check_amount, check_threshold
 from facecore.errors import ParameterError
+from facecore.expressions import Expressions, character_targets, expressions_at
 from facecore.frames import export_scale
+from facecore.gltf import GLB_SUFFIX
 from facecore.meshio import Face
 from facecore.prepare import FaceInput, PreparedFace, blend_input, prepare
 from facecore.registration import Registration
@@ -31,6 +36,8 @@ ROLES = ("human", "artistic")
 CONTROLS = ("threshold", "mode", "human_hue")
 UNDO_LIMIT = 200
 """Undo steps kept; older ones are dropped (a whole drag is one step)."""
+TARGET_NAMES = tuple(name for name in ARKIT_NAMES if name not in UNAVAILABLE) + VISEME_NAMES
+"""The 66 morph targets a user can pose, by the names the exported GLB gives them."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,63 @@ class Loaded:
     blend: facecore.IdentityBlend
     mode: str
     human_hue: float
+
+
+@dataclass(frozen=True)
+class ResultAt:
+    """A blend's result at one threshold, taken on the GUI thread for ``expressions_at`` on a
+    worker: it answers the two calls that function makes of a blend, so the worker never runs the
+    blend itself, whose solves write into buffers the GUI thread's drag also writes into."""
+
+    blend: facecore.IdentityBlend
+    t: float
+    reference_vertices: np.ndarray
+    own_vertices: np.ndarray | None
+
+    @property
+    def model(self):
+        return self.blend.model
+
+    @property
+    def own_mesh(self):
+        return self.blend.own_mesh
+
+    @property
+    def artistic(self):
+        return self.blend.artistic
+
+    def vertices_at(self, _t: float) -> np.ndarray:
+        return self.reference_vertices
+
+    def own_vertices_at(self, _t: float) -> np.ndarray:
+        return self.own_vertices
+
+    @property
+    def neutral(self) -> np.ndarray:
+        """The result's vertices as the result viewport shows them (canonical frame)."""
+        if self.own_vertices is None:
+            return self.reference_vertices
+        return self.blend.own_mesh.frame.to_canonical(self.own_vertices)
+
+
+@dataclass(frozen=True)
+class Targets:
+    """A result's expressions and its 66 targets stacked in ``TARGET_NAMES`` order, (66, n, 3)."""
+
+    blend: facecore.IdentityBlend
+    t: float
+    neutral: np.ndarray
+    expressions: Expressions
+    stack: np.ndarray
+
+
+def make_targets(result: ResultAt) -> Targets:
+    """Transfer every expression onto a result (0.1–0.3 s, more on a large own mesh: off the GUI
+    thread)."""
+    expressions = expressions_at(result, result.t)
+    targets = character_targets(expressions)
+    stack = np.stack([targets[name] for name in TARGET_NAMES])
+    return Targets(result.blend, result.t, result.neutral, expressions, stack)
 
 
 def check_control(control: str, value):
@@ -137,6 +201,8 @@ class WindowState:
         self._done: deque[Step] = deque(maxlen=undo_limit)
         self._undone: list[Step] = []
         self._committed = {"threshold": self.threshold, "mode": self.mode, "human_hue": self.human_hue}
+        self._weights = np.zeros(len(TARGET_NAMES))
+        self.targets: Targets | None = None
 
     # --- the faces and the blend --------------------------------------------------------------
 
@@ -236,6 +302,65 @@ class WindowState:
         self._committed[step.control] = step.new
         return step
 
+    # --- the expression pose -------------------------------------------------------------------
+
+    @property
+    def weights(self) -> dict[str, float]:
+        return dict(zip(TARGET_NAMES, self._weights.tolist()))
+
+    def set_weight(self, name: str, weight: float) -> None:
+        if name not in TARGET_NAMES:
+            raise ParameterError(f"no expression target {name!r}")
+        self._weights[TARGET_NAMES.index(name)] = check_amount(weight)
+
+    def neutral(self) -> None:
+        """Every weight back to 0."""
+        self._weights[:] = 0.0
+
+    @property
+    def expressions_current(self) -> bool:
+        """Whether the targets were made for the result at the slider (a hue changes only the
+        colour, so they stay current through it)."""
+        targets = self.targets
+        return targets is not None and targets.blend is self.blend and targets.t == self.threshold
+
+    def result_at(self) -> ResultAt:
+        """The result at the slider, for ``make_targets`` (on the GUI thread: it runs the blend)."""
+        blend, t = self.blend, self.threshold
+        own = blend.own_vertices_at(t) if blend.own_mesh is not None else None
+        return ResultAt(blend, t, blend.vertices_at(t), own)
+
+    def adopt_targets(self, targets: Targets) -> bool:
+        """Take in targets made off the GUI thread, unless the result has changed since."""
+        own = self.blend.own_mesh
+        count = len(own.mesh.vertices) if own is not None else self.model.reference.n_vertices
+        if targets.blend is not self.blend or targets.t != self.threshold or targets.stack.shape[1] != count:
+            return False
+        self.targets = targets
+        return True
+
+    def pose_offset(self) -> np.ndarray | None:
+        """Σ weight · target (n, 3), or None while the targets are not for the result at the slider."""
+        if not self.expressions_current:
+            return None
+        # Elementwise, not a matrix product: BLAS's threads would keep spinning on the core that
+        # the software renderer draws the frame on (a pose frame took 45 ms instead of 22).
+        offset = np.zeros(self.targets.stack.shape[1:])
+        for index in np.flatnonzero(self._weights):
+            offset += self._weights[index] * self.targets.stack[index]
+        return offset
+
+    def posed_vertices(self) -> np.ndarray | None:
+        """The result at the slider in the pose, or None while the expressions are not current."""
+        offset = self.pose_offset()
+        return None if offset is None else self.targets.neutral + offset
+
+    def shown_vertices(self, t: float | None = None) -> np.ndarray:
+        """The result's vertices at t, posed when the expressions are current for it."""
+        vertices = self.result_vertices(t)
+        offset = self.pose_offset() if t is None or t == self.threshold else None
+        return vertices if offset is None else vertices + offset
+
     # --- what the viewports show and what is exported -----------------------------------------
 
     def shown(self, role: str) -> Face:
@@ -264,7 +389,12 @@ class WindowState:
         return result.with_vertices(self.blend.own_mesh.frame.to_canonical(result.vertices))
 
     def export(self, path) -> list[Path]:
-        """Write the result at the slider (in the artist's own units on their own mesh)."""
+        """Write the result at the slider: a ``.glb`` with its expressions as morph targets (in
+        metres; the ones made already when they are current), else OBJ (in the artist's own units
+        on their own mesh)."""
+        if Path(path).suffix.lower() == GLB_SUFFIX:
+            expressions = self.targets.expressions if self.expressions_current else None
+            return [facecore.export_glb(self.blend, self.threshold, path, expressions=expressions)]
         scale = export_scale(self.blend.own_mesh is not None)
         return facecore.save_obj(self.blend.at(self.threshold), path, scale=scale)
 

@@ -6,6 +6,7 @@ and its mesh is updated in place. A slider event is solved at once, and the mous
 arrive meanwhile are compressed, so the picture never lags behind the slider. Loading a face and
 switching the mode run in a worker thread behind a progress dialog that can cancel them; the
 window keeps what it shows until the new blend is ready, and keeps it for good if that fails.
+The expression panel beside the viewports (``posing``) poses the result.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from .views import FaceView, titled  # isort: skip
 from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
 from .files import FileActions
+from .posing import ExpressionPanel
 from .recent import RecentFiles
 from .state import Loaded, WindowState
 from .tasks import BackgroundTask
@@ -37,7 +39,7 @@ SIZE = (1500, 680)
 
 
 class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
-    """Three linked viewports (human, result, artistic) and the threshold slider.
+    """Three linked viewports (human, result, artistic), the threshold slider and the expressions.
 
     Parameters
     ----------
@@ -72,6 +74,8 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         self.views = (self.human_view, self.result_view, self.artistic_view)
         for view in self.views:
             views.addWidget(titled(view, central), 1)
+        self.posing = ExpressionPanel(self)
+        views.addWidget(self.posing)
         layout.addLayout(views, 1)
         self.human_view.dropped.connect(lambda path: self.open_face("human", path))
         self.artistic_view.dropped.connect(lambda path: self.open_face("artistic", path))
@@ -202,7 +206,7 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         try:
             started = time.perf_counter()
             self.state.set_threshold(t)
-            vertices = self.state.result_vertices(t)
+            vertices = self.state.shown_vertices(t)
             texture = self.state.result_texture(t)
             solved = time.perf_counter()
             self.result_view.update_face(vertices, texture)
@@ -210,6 +214,7 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
             self._error(error)
             return
         self.last_update = {"core": solved - started, **self.result_view.timings}
+        self.posing.result_changed()
         self._show_status(t)
 
     def _commit(self, control: str, value) -> None:
@@ -328,6 +333,7 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         self.result_view.show_face(self.state.result())
         for view in changed:
             view.render()
+        self.posing.result_changed()
         self._refresh_history()
         self._show_status(self.threshold)
 
@@ -365,6 +371,7 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         if self.task is not None:
             self.task.requestInterruption()
             self.task.wait()
+        self.posing.stop()
         if self.picker is not None:
             self.picker.reject()
         for view in self.views:
