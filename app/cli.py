@@ -254,6 +254,16 @@ def _command_bench(args) -> int:
         report = window_benchmark(args.model, rounds=args.rounds)
         print(json.dumps(report, indent=2) if args.json else format_window_report(report))
         return 0
+    if args.expressions:
+        from facecore.bench import expression_benchmark, format_expression_report
+
+        report = expression_benchmark(
+            _load_model(args),
+            rounds=args.rounds,
+            progress=None if args.json else (lambda message: print(f"... {message}", file=sys.stderr)),
+        )
+        print(json.dumps(report, indent=2) if args.json else format_expression_report(report))
+        return 0
     from facecore.bench import format_report, run_benchmark
 
     model = _load_model(args)
@@ -625,6 +635,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="dataset sizes whose build is timed",
     )
     bench.add_argument("--model", metavar="FILE", help="a model file instead of the cached default")
+    bench.add_argument(
+        "--expressions",
+        action="store_true",
+        help="time the expression transfer instead: all 53 shapes on a result and on a 50k-vertex own mesh",
+    )
     bench.add_argument(
         "--window",
         action="store_true",

@@ -101,6 +101,64 @@ def _timed_updates(function, thresholds, stages_of=None):
     return total, stages
 
 
+def expression_benchmark(model: FaceModel, *, rounds: int = 5, own_mesh: bool = True, progress=None) -> dict:
+    """Time the transfer of all 53 expression shapes onto a result.
+
+    On the demo cartoon's result (9,409 vertices), and with ``own_mesh`` on the demo cartoon as an
+    artist would bring it, re-triangulated to 49,910 vertices with eyeballs (registered first,
+    not timed). Each round transfers at t = 1, 0.5 and 0.
+
+    Returns
+    -------
+    report : dict
+        ``reference`` and ``own_mesh``: median and p90 in milliseconds, the vertex count.
+    """
+    from .demo import cartoon_head
+    from .expressions import expressions_at, transfer_for
+    from .registration import register
+
+    say = progress or (lambda message: None)
+    human, artistic = demo_faces()
+    started = time.perf_counter()
+    transfer_for(model)
+    report = {"setup_ms": 1000 * (time.perf_counter() - started)}
+    styles = {"reference": artistic}
+    if own_mesh:
+        say("registering the 50k-vertex demo head")
+        face, landmarks = cartoon_head(model.reference, eye_detail=4)
+        styles["own_mesh"] = register(face, model.reference, landmarks=landmarks)
+    for name, style in styles.items():
+        say(f"expressions, {name}")
+        blend = IdentityBlend(model, human, style)
+        for t in (1.0, 0.5, 0.0):  # the result at t is made outside the timing
+            blend.vertices_at(t)
+        times = []
+        for _ in range(rounds):
+            for t in (1.0, 0.5, 0.0):
+                blend.vertices_at(t) if blend.own_mesh is None else blend.own_vertices_at(t)
+                begun = time.perf_counter()
+                shapes = expressions_at(blend, t)
+                times.append(time.perf_counter() - begun)
+        report[name] = {
+            **_summary(times),
+            "vertices": int(shapes.deltas.shape[1]),
+            "shapes": len(shapes.names),
+        }
+    return report
+
+
+def format_expression_report(report: dict) -> str:
+    lines = [f"expressions: the transfer made once per model in {report['setup_ms']:.0f} ms"]
+    for name, label in (("reference", "result in the reference topology"), ("own_mesh", "artist's own mesh")):
+        if name in report:
+            entry = report[name]
+            lines.append(
+                f"  {entry['shapes']} shapes, {label} ({entry['vertices']:,} vertices): "
+                f"median {entry['median_ms']:.0f} ms, p90 {entry['p90_ms']:.0f} ms"
+            )
+    return "\n".join(lines)
+
+
 def run_benchmark(
     model: FaceModel, *, rounds: int = 5, build_faces: tuple[int, ...] = (100,), seed: int = 0, progress=None
 ) -> dict:

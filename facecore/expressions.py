@@ -49,7 +49,7 @@ CLOSING = {"eyeBlink_R": ("eye_right",), "eyeBlink_L": ("eye_left",), "mouthClos
 """The shapes that close an opening, and which. mouthClose closes the lips together with jawOpen,
 as ARKit defines it: its delta is taken from jawOpen + mouthClose, less jawOpen's."""
 
-CONTACT_WEIGHT = 1e3
+CONTACT_WEIGHT = 1e4
 """The margin penalty's weight, relative to the system's mean diagonal: stiff enough to close the
 lids to a few per cent of their opening, soft enough to leave the factor well conditioned."""
 
@@ -221,7 +221,8 @@ class Closure:
     closed_gap : float
         Mean absolute gap at weight 1.
     crossing : float
-        Deepest crossing (one margin through the other), 0 when none.
+        Deepest crossing (one margin through the other) beyond the face's own on its neutral
+        face, 0 when none.
     closable : bool
         False when the face has no opening there (its neutral gap is all but zero).
     """
@@ -652,9 +653,10 @@ class ExpressionTransfer:
             for margin in self.margins:
                 difference = margin.differences(vertices + deltas[index])
                 if margin.name in CLOSING[name] and closable[margin.name]:
-                    difference = CONTACT_GAP * margin.differences(
-                        vertices if margin.name != "lips" else opened_lips
-                    )
+                    opening = margin.gap(vertices if margin.name != "lips" else opened_lips)
+                    # Along the opening only, and never through: a pair already crossed (a lip
+                    # corner shaped unlike the kit's) is shut to contact, not held crossed.
+                    difference = CONTACT_GAP * np.maximum(opening, 0.0)[:, None] * margin.direction
                 target.append(difference)
             targets.append(np.vstack(target) - self.contact @ vertices)
         contact_rhs = np.concatenate(
@@ -676,13 +678,16 @@ class ExpressionTransfer:
                     open_gap = np.abs(margin.gap(vertices)).mean()
                     label = name
                 gap = margin.gap(vertices + deltas[index])
+                # A face's own lips may overlap a little where they meet: only going deeper counts.
+                own_crossing = np.maximum(-margin.gap(vertices), 0.0)
+                crossing = float(np.maximum(-gap - own_crossing, 0.0).max())
                 report.append(
                     Closure(
                         opening,
                         label,
                         float(open_gap),
                         float(np.abs(gap).mean()),
-                        float(max(0.0, -gap.min())),
+                        crossing,
                         closable[opening],
                     )
                 )

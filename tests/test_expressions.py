@@ -37,13 +37,17 @@ def cartoon_blend(model, held_out, demo):
     return facecore.IdentityBlend(model, held_out, demo[1])
 
 
-def assert_closes_without_folds(expressions, name):
+def assert_closes(expressions, name):
     assert len(expressions.closure) == 3, name
     for closure in expressions.closure:
         assert closure.closable, (name, closure)
         assert closure.ratio <= LID_CLOSED, (name, closure)
         # Neither margin goes through the other by more than a hundredth of the opening.
         assert closure.crossing <= 0.01 * closure.open_gap, (name, closure)
+
+
+def assert_closes_without_folds(expressions, name):
+    assert_closes(expressions, name)
     assert expressions.turned.sum() == 0, (name, dict(zip(expressions.names, expressions.turned)))
 
 
@@ -161,10 +165,18 @@ def test_eyes_and_lips_close_on_every_demo_style_and_real_head(model, held_out, 
     assert len(styles) == 3 + len(HEADS)
     for name, registration in styles.items():
         blend = facecore.IdentityBlend(model, held_out, registration)
-        assert_closes_without_folds(transfer_for(model).transfer(blend.vertices_at(0.5)), name)
+        # Closure is measured on the registered face's margins; folds where the artist sees them,
+        # on the artist's own mesh (the registered face of a creature is only its scaffold).
+        expressions = transfer_for(model).transfer(blend.vertices_at(0.5), unfold=False)
+        assert_closes(expressions, name)
         on_own_mesh = expressions_at(blend, 0.5)
-        assert on_own_mesh.deltas.shape[1] == len(registration.source.vertices), name
-        assert np.isfinite(on_own_mesh.deltas).all(), name
+        face = registration.source
+        assert on_own_mesh.deltas.shape[1] == len(face.vertices), name
+        assert on_own_mesh.turned.sum() == 0, (name, dict(zip(on_own_mesh.names, on_own_mesh.turned)))
+        vertices = blend.own_mesh.frame.to_canonical(blend.own_vertices_at(0.5))
+        posed = vertices[None] + on_own_mesh.deltas
+        posed[on_own_mesh.names.index("mouthClose")] += on_own_mesh.delta("jawOpen")
+        assert not (folded(posed, face.faces) & ~creases(vertices, face.faces)).any(), name
 
 
 def test_arkit_names_and_visemes(transfer, cartoon_blend):
