@@ -15,6 +15,7 @@ together by a stiff penalty, a second Cholesky factor of the same system made on
 
 from __future__ import annotations
 
+import atexit
 import functools
 import itertools
 import logging
@@ -701,6 +702,9 @@ def _scale(vertices: np.ndarray) -> float:
 
 
 _TRANSFERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# Freed before the interpreter tears its modules down: a live model (the window's) would keep its
+# transfer, and cholespy's bindings report factors still alive then as leaks.
+atexit.register(_TRANSFERS.clear)
 
 
 def transfer_for(model) -> ExpressionTransfer:
