@@ -95,6 +95,25 @@ def _output_folder(path) -> None:
         raise OutputError(f"cannot make the folder: {error.strerror or error}", Path(path).parent) from error
 
 
+def _command_photo(args) -> int:
+    import facecore
+    from facecore.photo import face_from_photo
+
+    _output_folder(args.output)
+    facecore.meshio.check_output_path(args.output)  # before the work, so a bad path costs nothing
+    made = face_from_photo(args.photo)
+    for message in made.messages:
+        print(f"embody: {args.photo}: {message}", file=sys.stderr)
+    written = facecore.save_obj(made.face, args.output)
+    yaw, pitch, roll = made.camera.yaw_pitch_roll
+    print(
+        f"wrote {', '.join(str(p) for p in written)}: head turned {yaw:+.0f}° yaw, {pitch:+.0f}° pitch, "
+        f"{roll:+.0f}° roll; landmarks fitted to {100 * made.residual:.1f} % of the eye-to-mouth distance "
+        f"in {sum(made.timings.values()):.2f} s"
+    )
+    return 0
+
+
 def _command_register(args) -> int:
     import facecore
     from facecore.frames import export_scale
@@ -469,16 +488,26 @@ def _end_start_up() -> None:
 
 def _command_app(args) -> int:
     _require_display("the embody window")
+    from facecore.blend import check_threshold
     from facecore.model import default_model_path
 
-    from .start import open_window, run_until_closed
+    from .state import open_state
 
-    bar = None
+    bar = pending = None
+    check_threshold(args.threshold)
     if args.model is None and not default_model_path().exists():
         _end_start_up()  # a first start builds the model, for about 40 s: collect while it does
         bar = _ProgressBar("building the face model (first start only)")
+    else:
+        # Started before Qt and VTK are imported, so that the model's reading overlaps that too.
+        pending = open_state(args.human, args.artistic, args.threshold, args.model)
+
+    from .start import open_window, run_until_closed
+
     try:
-        window = open_window(args.human, args.artistic, args.threshold, args.model, progress=bar)
+        window = open_window(
+            args.human, args.artistic, args.threshold, args.model, progress=bar, pending=pending
+        )
     finally:
         if bar is not None:
             bar.close()
@@ -657,6 +686,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reg.add_argument("-o", "--output", required=True, metavar="OUT.obj")
     reg.set_defaults(run=_command_register)
+
+    photo = commands.add_parser(
+        "photo", help="make a human face (OBJ + MTL + PNG, reference topology) from one photograph"
+    )
+    photo.add_argument("photo", metavar="PHOTO", help="a photograph with a face (PNG, JPEG, …)")
+    photo.add_argument("-o", "--output", required=True, metavar="OUT.obj")
+    photo.set_defaults(run=_command_photo)
 
     sheet = commands.add_parser("dataset-sheet", help="render generated dataset skins on their faces")
     sheet.add_argument("-o", "--output", type=Path, required=True, metavar="SHEET.png")

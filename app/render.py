@@ -361,3 +361,55 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
     except OSError as error:
         raise facecore.OutputError(f"cannot write ({error.strerror or error})", path) from None
     return path
+
+
+PORTRAIT_VIEW_ANGLE = 25.0
+"""Vertical field of view of a portrait render, degrees (a 50 mm lens on a 35 mm camera's height)."""
+PORTRAIT_BACKGROUND = (120, 124, 130)
+PORTRAIT_HEAD_COLOUR = (150, 120, 105)
+
+
+def render_portrait(
+    vertices: np.ndarray,
+    texture: np.ndarray | None,
+    *,
+    yaw: float = 0.0,
+    size: int = 512,
+    head: np.ndarray | None = None,
+    face_height: float = 0.55,
+) -> np.ndarray:
+    """A photo-like render (size, size, 3) uint8 of a reference-topology face (canonical frame),
+    turned by ``yaw`` degrees about the vertical (positive: to its left), through a perspective
+    camera in front of it whose distance makes the face ``face_height`` of the picture's height.
+
+    ``head`` (11248, 3), the face with the back of the head and neck (``identity_shapes(head=True)``),
+    is drawn in a flat skin colour behind the face, so the eyes and the edges show a head, not the
+    background. Used by the photo benchmark (tools/measure_photo.py) and its tests.
+    """
+    import pyvista as pv
+
+    reference = facecore.load_reference()
+    vertices = np.asarray(vertices, np.float64)
+    centre = vertices[reference.landmarks].mean(axis=0)
+    angle = np.radians(yaw)
+    turn = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    posed = lambda points: (points - centre) @ turn.T  # noqa: E731
+    height = float(np.ptp(vertices[reference.landmarks][:, 1])) / 0.75  # about the face's height
+    distance = height / face_height / (2 * np.tan(np.radians(PORTRAIT_VIEW_ANGLE) / 2))
+    plotter = pv.Plotter(off_screen=True, window_size=(size, size), border=False)
+    try:
+        plotter.set_background(tuple(c / 255 for c in PORTRAIT_BACKGROUND))
+        face = facecore.Face(posed(vertices), reference.faces, reference.uv, texture)
+        add_face(plotter, face)
+        if head is not None:
+            cells = np.hstack([np.full((len(reference.head_faces), 1), 3, np.int64), reference.head_faces])
+            back = pv.PolyData(posed(np.asarray(head, np.float64)), cells.ravel())
+            plotter.add_mesh(back, color=PORTRAIT_HEAD_COLOUR, smooth_shading=True, specular=0.05)
+        plotter.camera.focal_point = (0.0, 0.0, 0.0)
+        plotter.camera.position = (0.0, 0.0, distance)
+        plotter.camera.up = (0.0, 1.0, 0.0)
+        plotter.camera.view_angle = PORTRAIT_VIEW_ANGLE
+        plotter.camera.clipping_range = (distance / 3, distance * 3)
+        return np.ascontiguousarray(plotter.screenshot(return_img=True)[..., :3])
+    finally:
+        plotter.close()

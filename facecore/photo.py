@@ -1,0 +1,410 @@
+"""A human face from one photograph, offline: landmarks, a fit of the ICT identity model, a texture.
+
+``face_from_photo`` finds the face (``photo_landmarks``: MediaPipe's detector and 468-point
+landmarker through LiteRT), fits the ICT identity modes, the head pose and a pinhole camera to the
+landmarks (:func:`fit_landmarks`), and projects the photo into the reference UV layout where the
+fitted face is seen (``photo_texture``). The result is a reference-topology face in the canonical
+frame (cm, Y up, facing +Z), to blend at once.
+
+Each landmark is a fixed point of the reference surface (a triangle and barycentric coordinates,
+``assets/photo_fit.npz``, made by ``tools/make_photo_assets.py`` from MediaPipe's canonical mesh
+registered to the reference), so its 3-D position is linear in the identity weights. The fit
+alternates two steps, a few times each:
+
+- **identity, pose fixed**: the pinhole's reprojection error ``f (r_a·X + T_a) − (u_a − c_a)
+  (r_3·X + T_z)``, divided by the current depth, is linear in the point ``X`` and so in the
+  weights; with the weights' N(0, 1) prior as ridge term it is one 100 × 100 solve;
+- **pose and focal length, identity fixed**: Gauss–Newton on the rotation, the translation and
+  the log focal length (held loosely near a portrait lens's by a prior), 7 unknowns.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+from .meshio import Face
+from .photo_landmarks import (
+    MIN_FACE_PIXELS,
+    MIN_PRESENCE,
+    PhotoError,
+    detect_faces,
+    face_landmarks,
+    read_image,
+)
+from .reference import FACE_VERTEX_COUNT, Reference, asset_path, load_reference
+
+FIT_ASSET = "photo_fit.npz"
+NOISE_CM = 0.6
+"""Landmark noise, cm on the face, that the identity prior is weighed against: smaller trusts the
+landmarks more (tuned on renders of held-out humans, docs/photo.md)."""
+FOCAL_PRIOR = 2.0
+"""The focal length a photo is assumed taken with, in multiples of its longer side (a portrait
+lens: 50 mm on a 35 mm camera's long side), and the log-spread allowed about it."""
+FOCAL_SPREAD = 0.7
+ITERATIONS = 4
+POSE_STEPS = 3
+FLIP = np.diag([1.0, -1.0, -1.0])
+"""Canonical frame (Y up, face looking along +Z) to camera frame (x right, y down, looking along +z)."""
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera: image = focal · (x, y) / z + centre, in the camera frame (x right,
+    y down, z away from the camera), pixels as in ``photo_landmarks``.
+
+    Attributes
+    ----------
+    rotation : (3, 3) float64
+        Canonical face frame to camera frame (the head pose composed with ``FLIP``).
+    translation : (3,) float64
+        cm.
+    focal : float
+        pixels.
+    centre : (2,) float64
+        pixels (the image centre).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    focal: float
+    centre: np.ndarray
+
+    def to_camera(self, points: np.ndarray) -> np.ndarray:
+        """Canonical points (n, 3) in the camera frame (n, 3)."""
+        return points @ self.rotation.T + self.translation
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Canonical points (n, 3) to image pixels (n, 2)."""
+        inside = self.to_camera(points)
+        return self.focal * inside[:, :2] / inside[:, 2:3] + self.centre
+
+    @property
+    def head_rotation(self) -> np.ndarray:
+        """The head's rotation (3, 3) in the canonical frame (identity: facing the camera)."""
+        return FLIP @ self.rotation
+
+    @property
+    def yaw_pitch_roll(self) -> tuple[float, float, float]:
+        """The head's yaw (turned to its left is positive), pitch (up) and roll, degrees."""
+        r = self.head_rotation
+        yaw = np.degrees(np.arctan2(r[0, 2], r[2, 2]))
+        pitch = np.degrees(np.arcsin(np.clip(-r[1, 2], -1, 1)))
+        roll = np.degrees(np.arctan2(r[1, 0], r[1, 1]))
+        return float(yaw), float(pitch), float(roll)
+
+
+@dataclass(frozen=True, eq=False)
+class PhotoFace:
+    """A face made from a photograph.
+
+    Attributes
+    ----------
+    face : Face
+        Reference topology, canonical frame (cm), with its texture (1024² sRGB, reference UVs).
+    camera : Camera
+        The fitted head pose and pinhole camera: ``camera.project(face.vertices)`` lands on the photo.
+    coefficients : (100,) float64
+        The ICT identity weights.
+    landmarks : (468, 3) float64
+        What the landmarker found: x, y in the photo's pixels (as worked at) and a relative depth.
+    box : (4,) float64
+        The chosen face's detection box (left, top, right, bottom), pixels as worked at.
+    image : (H, W, 3) uint8
+        The photo as worked at (downscaled when it was larger than ``photo_landmarks.MAX_SIDE``).
+    residual : float
+        RMS reprojection error of the landmarks, as a fraction of the eye-to-mouth distance.
+    messages : tuple of str
+        What the user should know ("3 faces found; took the largest", a downscale).
+    timings : dict of str to float
+        Seconds spent reading, finding landmarks, fitting and texturing.
+    """
+
+    face: Face
+    camera: Camera
+    coefficients: np.ndarray
+    landmarks: np.ndarray
+    box: np.ndarray
+    image: np.ndarray
+    residual: float
+    messages: tuple[str, ...] = ()
+    timings: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkModel:
+    """The 468 landmarks as linear functions of the identity weights.
+
+    Attributes
+    ----------
+    mean : (468, 3) float64
+        Landmarks on the reference face.
+    basis : (468, 3, 100) float64
+        Their displacement per unit weight.
+    triangles : (468,) int64
+    barycentric : (468, 3) float64
+    mirror : (9409,) int64
+        Each reference vertex's mirror partner.
+    skin : (256, 256, 3) uint8
+        The average generated skin in the reference UV layout.
+    """
+
+    mean: np.ndarray
+    basis: np.ndarray
+    triangles: np.ndarray
+    barycentric: np.ndarray
+    mirror: np.ndarray
+    skin: np.ndarray
+
+    def points(self, vertices: np.ndarray) -> np.ndarray:
+        """The landmarks (468, 3) on a reference-topology face (9409, 3)."""
+        reference = load_reference()
+        corners = vertices[reference.faces[self.triangles]]
+        return np.einsum("lk,lkd->ld", self.barycentric, corners)
+
+
+@functools.cache
+def landmark_model() -> LandmarkModel:
+    """The shipped correspondence as a linear model (made once per process)."""
+    reference = load_reference()
+    with np.load(asset_path(FIT_ASSET).open("rb")) as data:
+        triangles, barycentric = data["triangles"], data["barycentric"]
+        mirror, skin = data["mirror"], data["skin"]
+    corners = reference.faces[triangles]
+    modes = reference.identity_modes[:, :FACE_VERTEX_COUNT]
+    basis = np.einsum("lk,mlkd->ldm", barycentric, modes[:, corners].astype(np.float64))
+    mean = np.einsum("lk,lkd->ld", barycentric, reference.vertices[corners])
+    return LandmarkModel(mean, basis, triangles, barycentric, mirror, skin)
+
+
+def _initial_camera(points: np.ndarray, image_points: np.ndarray, focal: float, centre: np.ndarray) -> Camera:
+    """A weak-perspective start: the affine map of the 3-D landmarks onto the 2-D ones, its rows
+    made a scaled rotation, and the depth that gives that scale at the prior's focal length."""
+    middle = points.mean(axis=0)
+    target = image_points.mean(axis=0)
+    affine, *_ = np.linalg.lstsq(points - middle, image_points - target, rcond=None)
+    rows = affine.T
+    scale = np.linalg.norm(rows, axis=1).mean()
+    first = rows[0] / np.linalg.norm(rows[0])
+    second = rows[1] - (rows[1] @ first) * first
+    second /= np.linalg.norm(second)
+    rotation = np.stack([first, second, np.cross(first, second)])
+    depth = focal / scale
+    translation = np.r_[(target - centre) * depth / focal, depth] - rotation @ middle
+    return Camera(rotation, translation, focal, centre)
+
+
+def _rotation(vector: np.ndarray) -> np.ndarray:
+    """The rotation (3, 3) by a rotation vector (3,) (Rodrigues' formula)."""
+    angle = float(np.linalg.norm(vector))
+    if angle < 1e-12:
+        return np.eye(3)
+    x, y, z = vector / angle
+    cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross
+
+
+def _pose_residuals(camera: Camera, points: np.ndarray, image_points: np.ndarray, prior) -> np.ndarray:
+    weight, focal = prior
+    error = (camera.project(points) - image_points).ravel()
+    return np.r_[error, weight * (np.log(camera.focal) - np.log(focal))]
+
+
+def _refine_pose(camera: Camera, points: np.ndarray, image_points: np.ndarray, prior) -> Camera:
+    """Gauss–Newton steps on rotation (a rotation vector about the current one), translation and
+    log focal length, with forward-difference Jacobians (7 extra projections of 468 points)."""
+
+    def moved(step):
+        turn = _rotation(step[:3])
+        return Camera(
+            turn @ camera.rotation,
+            camera.translation + step[3:6],
+            camera.focal * np.exp(step[6]),
+            camera.centre,
+        )
+
+    for _ in range(POSE_STEPS):
+        base = _pose_residuals(camera, points, image_points, prior)
+        scale = np.r_[np.full(3, 1e-5), np.full(3, 1e-4 * camera.translation[2]), 1e-5]
+        jacobian = np.empty((len(base), 7))
+        for k in range(7):  # the seven unknowns, not the landmarks
+            step = np.zeros(7)
+            step[k] = scale[k]
+            jacobian[:, k] = (_pose_residuals(moved(step), points, image_points, prior) - base) / scale[k]
+        normal = jacobian.T @ jacobian
+        update = np.linalg.solve(normal + 1e-9 * np.trace(normal) * np.eye(7), -jacobian.T @ base)
+        trial = moved(update)
+        if np.sum(_pose_residuals(trial, points, image_points, prior) ** 2) >= np.sum(base**2):
+            break
+        camera = trial
+    return camera
+
+
+def _solve_identity(
+    camera: Camera, model: LandmarkModel, points: np.ndarray, image_points: np.ndarray, noise_cm: float
+) -> np.ndarray:
+    """The ridge solve for the identity weights with the pose fixed (see the module's notes);
+    ``points`` (468, 3), the current fit's landmarks, give the depths the errors are divided by."""
+    rotation, translation = camera.rotation, camera.translation
+    offset = image_points - camera.centre  # (468, 2)
+    # the reprojection error of point X along image axis a: (g_a · X + h_a) / depth
+    g = camera.focal * rotation[None, :2, :] - offset[:, :, None] * rotation[None, None, 2, :]  # (468, 2, 3)
+    h = camera.focal * translation[None, :2] - offset * translation[2]  # (468, 2)
+    weight = 1.0 / camera.to_camera(points)[:, 2:3]
+    jacobian = (np.einsum("lad,ldm->lam", g, model.basis) * weight[:, :, None]).reshape(
+        -1, model.basis.shape[2]
+    )
+    constant = ((np.einsum("lad,ld->la", g, model.mean) + h) * weight).ravel()
+    noise = noise_cm * camera.focal / translation[2]  # in pixels at the face's depth
+    normal = jacobian.T @ jacobian / noise**2 + np.eye(jacobian.shape[1])
+    return np.linalg.solve(normal, -jacobian.T @ constant / noise**2)
+
+
+def fit_landmarks(
+    image_points: np.ndarray,
+    image_size: tuple[int, int],
+    *,
+    model: LandmarkModel | None = None,
+    noise_cm: float = NOISE_CM,
+    iterations: int = ITERATIONS,
+) -> tuple[np.ndarray, Camera, float]:
+    """Fit the identity weights, head pose and focal length to 2-D landmarks.
+
+    Parameters
+    ----------
+    image_points : (468, 2) float64
+        MediaPipe face-mesh landmarks, image pixels.
+    image_size : (width, height)
+    model : LandmarkModel, optional
+        The shipped correspondence by default.
+    noise_cm : float
+        The landmark noise the N(0, 1) prior is weighed against (``NOISE_CM``).
+    iterations : int
+        Alternations of the identity solve and the pose update.
+
+    Returns
+    -------
+    coefficients : (100,) float64
+    camera : Camera
+    residual : float
+        RMS reprojection error, pixels.
+    """
+    model = model if model is not None else landmark_model()
+    image_points = np.asarray(image_points, np.float64)[:, :2]
+    centre = np.asarray(image_size, np.float64) / 2
+    focal = FOCAL_PRIOR * max(image_size)
+    # One log-unit of focal length costs as much as 1 / SPREAD pixels at every landmark, so the
+    # landmarks move the focal length only as far as they can tell it (little, for a small face).
+    prior = (np.sqrt(len(image_points)) / FOCAL_SPREAD, focal)
+    camera = _initial_camera(model.mean, image_points, focal, centre)
+    coefficients = np.zeros(model.basis.shape[2])
+    points = model.mean
+    for _ in range(iterations):
+        camera = _refine_pose(camera, points, image_points, prior)
+        coefficients = _solve_identity(camera, model, points, image_points, noise_cm)
+        points = model.mean + model.basis @ coefficients
+    camera = _refine_pose(camera, points, image_points, prior)
+    residual = float(np.sqrt(np.mean(np.sum((camera.project(points) - image_points) ** 2, axis=1))))
+    return coefficients, camera, residual
+
+
+def _choose(detections, image_scale: float, label) -> tuple[object, list[str]]:
+    if not detections:
+        raise PhotoError("no face found in the photo", label)
+    messages = []
+    if len(detections) > 1:
+        messages.append(f"{len(detections)} faces found; took the largest")
+    chosen = detections[0]
+    width = chosen.width / image_scale
+    if width < MIN_FACE_PIXELS:
+        raise PhotoError(
+            f"the face is {width:.0f} pixels across; at least {MIN_FACE_PIXELS} are needed "
+            "(use a larger or closer photo)",
+            label,
+        )
+    return chosen, messages
+
+
+def face_from_photo(image, model=None, *, name: str | None = None) -> PhotoFace:
+    """A reference-topology human face, with its texture, from one photograph.
+
+    Parameters
+    ----------
+    image : path, bytes or (H, W, 3) uint8 array
+    model : FaceModel or Reference, optional
+        Whose reference face to fit (the shipped one by default).
+    name : str, optional
+        The face's name (the file's stem by default).
+
+    Returns
+    -------
+    PhotoFace
+
+    Raises
+    ------
+    PhotoError
+        Unreadable or not an image, no face found, or the face under ``MIN_FACE_PIXELS``.
+    DependencyError
+        The ``photo`` extra (LiteRT) is not installed.
+    """
+    from .photo_texture import photo_texture
+
+    reference: Reference = getattr(model, "reference", model) or load_reference()
+    started = time.perf_counter()
+    is_path = not isinstance(image, (np.ndarray, bytes))
+    label = image if is_path else None
+    pixels, size = read_image(image)
+    messages = []
+    image_scale = pixels.shape[1] / size[0]
+    if image_scale < 1:
+        messages.append(f"downscaled from {size[0]} × {size[1]} to {pixels.shape[1]} × {pixels.shape[0]}")
+    read = time.perf_counter()
+    chosen, more = _choose(detect_faces(pixels), image_scale, label)
+    messages = more + messages
+    landmarks, presence = face_landmarks(pixels, chosen)
+    if presence < MIN_PRESENCE:
+        raise PhotoError(f"no face found in the photo (the landmarker's confidence is {presence:.2f})", label)
+    found = time.perf_counter()
+    shape = (pixels.shape[1], pixels.shape[0])
+    coefficients, camera, residual = fit_landmarks(landmarks[:, :2], shape)
+    vertices = reference.identity_shapes(coefficients[None])[0]
+    fitted = time.perf_counter()
+    texture = photo_texture(pixels, vertices, camera, landmark_model())
+    textured = time.perf_counter()
+    marks = landmarks[:, :2]
+    scale = np.linalg.norm((marks[33] + marks[263]) / 2 - (marks[61] + marks[291]) / 2)
+    if name is None:
+        name = getattr(label, "stem", None) or (str(label) if label else "photo")
+        name = str(name).rsplit("/", 1)[-1].rsplit(".", 1)[0]
+    face = Face(vertices, reference.faces, reference.uv, texture, name=name)
+    return PhotoFace(
+        face,
+        camera,
+        coefficients,
+        landmarks,
+        chosen.box,
+        pixels,
+        residual / max(scale, 1e-9),
+        tuple(messages),
+        {
+            "read": read - started,
+            "landmarks": found - read,
+            "fit": fitted - found,
+            "texture": textured - fitted,
+        },
+    )
+
+
+__all__ = [
+    "Camera",
+    "InputError",
+    "PhotoError",
+    "PhotoFace",
+    "face_from_photo",
+    "fit_landmarks",
+    "landmark_model",
+]
