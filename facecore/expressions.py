@@ -60,7 +60,7 @@ UNFOLD_ROUNDS = 30
 RELAX_STEPS = 8
 """Relaxation steps in each round."""
 
-UNFOLD_PASSES = 3
+UNFOLD_PASSES = 6
 """Most passes of the relaxation, each followed by a check of the whole face."""
 
 SLIVER_SHARE = 0.05
@@ -122,6 +122,8 @@ class Margin:
         crossing is measured.
     width : float
         Corner to corner on the ICT neutral, centimetres.
+    corners : (2,) int64
+        The corner vertices, where the upper margin starts and ends.
     """
 
     name: str
@@ -130,6 +132,7 @@ class Margin:
     weights: np.ndarray
     direction: np.ndarray
     width: float
+    corners: np.ndarray
 
     def differences(self, vertices: np.ndarray) -> np.ndarray:
         """Upper minus paired lower point, (..., p, 3), for vertices (..., n, 3)."""
@@ -198,12 +201,12 @@ def margins() -> tuple[Margin, ...]:
         segments, weights = _pair(upper, lower, neutral)
         upper = upper[1:-1]
         shape = opened if name == "lips" else neutral
-        margin = Margin(name, upper, segments, weights, np.zeros((len(upper), 3)), 0.0)
+        corners = reference.landmarks[[upper_chain[0], upper_chain[-1]]]
+        margin = Margin(name, upper, segments, weights, np.zeros((len(upper), 3)), 0.0, corners)
         difference = margin.differences(shape)
         direction = difference / np.linalg.norm(difference, axis=1, keepdims=True)
-        corners = reference.landmarks[[upper_chain[0], upper_chain[-1]]]
         width = float(np.linalg.norm(neutral[corners[0]] - neutral[corners[1]]))
-        found.append(Margin(name, upper, segments, weights, direction, width))
+        found.append(Margin(name, upper, segments, weights, direction, width, corners))
     return tuple(found)
 
 
@@ -258,6 +261,8 @@ class Expressions:
         :func:`folded`; mouthClose's with the jaw open), slivers left out.
     seconds : float
         Time the transfer took.
+    registered_closure : tuple of Closure
+        On an artist's own mesh: the closure on the registered face, the shapes were solved on.
     """
 
     names: tuple[str, ...]
@@ -265,6 +270,7 @@ class Expressions:
     closure: tuple[Closure, ...]
     turned: np.ndarray
     seconds: float
+    registered_closure: tuple[Closure, ...] = ()
 
     def delta(self, name: str) -> np.ndarray:
         """One shape's displacement (n, 3)."""
@@ -272,27 +278,57 @@ class Expressions:
             raise ParameterError(f"unknown expression {name!r}")
         return self.deltas[self.names.index(name)]
 
-    def carried(self, own_mesh, vertices: np.ndarray) -> Expressions:
-        """The same shapes on an artist's own mesh, unfolded there.
+    def carried(self, own_mesh, vertices: np.ndarray, reference_vertices: np.ndarray) -> Expressions:
+        """The same shapes on an artist's own mesh: closed on its own openings, unfolded there.
 
         Parameters
         ----------
         own_mesh : OwnMeshTransfer
         vertices : (n_artist, 3) float64
             The result on the artist's mesh, canonical frame.
+        reference_vertices : (9409, 3) float64
+            The same result in the reference topology (the one the shapes were transferred on).
+
+        Returns
+        -------
+        Expressions
+            ``closure`` measured on the artist's own openings (an opening the artist's mesh does
+            not have is reported not closable); ``registered_closure`` keeps the registered face's.
         """
+        from .closure import close_own, own_openings
+
         started = time.perf_counter()
         vertices = np.asarray(vertices, np.float64)
         faces = np.asarray(own_mesh.mesh.faces, np.int64)
         posed = vertices[None] + own_mesh.carry(self.deltas)
         jaw, close = self.names.index("jawOpen"), self.names.index("mouthClose")
         posed[close] += posed[jaw] - vertices
+        first = np.unique(own_mesh.welded, return_index=True)[1]
+        neutral = vertices[first]
+        openings = own_openings(own_mesh, neutral, margins(), reference_vertices)
+        closure = []
+        for shape, names in CLOSING.items():
+            k = self.names.index(shape)
+            for name in names:
+                opening = openings.get(name)
+                if opening is None:
+                    closure.append(Closure(name, _closure_label(shape), 0.0, 0.0, 0.0, False))
+                    continue
+                opened = posed[jaw][first] if name == "lips" else neutral
+                shut = close_own(opening, opened, posed[k][first], CONTACT_GAP)
+                posed[k] = shut[own_mesh.welded]
+                closure.append(_closure(opening, name, _closure_label(shape), neutral, opened, shut))
         ignore = creases(vertices, faces)
         turned = Unfolder(faces, len(vertices)).unfold(vertices, posed, ignore)
         deltas = posed - vertices[None]
         deltas[close] -= deltas[jaw]
         return replace(
-            self, deltas=deltas, turned=turned, seconds=self.seconds + time.perf_counter() - started
+            self,
+            deltas=deltas,
+            turned=turned,
+            closure=tuple(closure),
+            registered_closure=self.closure,
+            seconds=self.seconds + time.perf_counter() - started,
         )
 
     def posed(self, vertices: np.ndarray, weights: dict[str, float]) -> np.ndarray:
@@ -302,6 +338,25 @@ class Expressions:
             if weight:
                 out += weight * self.delta(name)
         return out
+
+
+def _closure_label(shape: str) -> str:
+    return "jawOpen + mouthClose" if shape == "mouthClose" else shape
+
+
+def _closure(margin, opening: str, label: str, neutral, opened, shut) -> Closure:
+    """How far a margin (``Margin`` or ``closure.OwnOpening``) shut: ``opened`` is the open face
+    (the jaw open, for the lips), ``neutral`` the face whose own crossing is not counted."""
+    gap = margin.gap(shut)
+    own_crossing = np.maximum(-margin.gap(neutral), 0.0)
+    return Closure(
+        opening,
+        label,
+        float(np.abs(margin.gap(opened)).mean()),
+        float(np.abs(gap).mean()),
+        float(np.maximum(-gap - own_crossing, 0.0).max()),
+        True,
+    )
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -727,21 +782,22 @@ def expressions_at(blend, t: float) -> Expressions:
         Deltas in the canonical frame (centimetres), for the result's vertices there.
     """
     own = blend.own_mesh
-    expressions = transfer_for(blend.model).transfer(blend.vertices_at(t), unfold=own is None)
+    reference = blend.vertices_at(t)
+    expressions = transfer_for(blend.model).transfer(reference, unfold=own is None)
+    where = "the registered face"
+    if own is not None:
+        expressions = expressions.carried(own, own.frame.to_canonical(blend.own_vertices_at(t)), reference)
+        where = "the artist's mesh"
     for closure in expressions.closure:
         if not closure.closable:
-            log.info("%s: no %s opening to close; held as it is", blend.artistic.name, closure.opening)
+            log.info(
+                "%s: no %s opening on %s to close; held as it is", blend.artistic.name, closure.opening, where
+            )
         else:
             log.info(
-                "%s: %s closes to %.0f %% of its opening on %s (deepest crossing %.3g cm)",
-                blend.artistic.name,
-                closure.opening,
-                100 * closure.ratio,
-                closure.shape,
-                closure.crossing,
-            )
-    if own is not None:
-        expressions = expressions.carried(own, own.frame.to_canonical(blend.own_vertices_at(t)))
+                "%s: %s on %s closes to %.0f %% of its opening on %s (deepest crossing %.3g cm)",
+                blend.artistic.name, closure.opening, where, 100 * closure.ratio, closure.shape, closure.crossing,
+            )  # fmt: skip
     return expressions
 
 

@@ -25,6 +25,7 @@ from facecore.expressions import (
 )
 
 LID_CLOSED = 0.15  # the bound: at eyeBlink = 1 the lid gap is at most 15 % of the open gap
+OWN_CROSSING = 0.025  # on an artist's own mesh, through at most 2.5 % of the opening
 
 
 @pytest.fixture(scope="module")
@@ -114,20 +115,12 @@ def test_an_own_mesh_gets_the_shapes_on_its_own_vertices(model, held_out, own_ca
     for part in np.unique(parts[parts >= 0]):
         moved = blink[parts == part]
         assert np.abs(moved - moved[0]).max() < 1e-9
-    # The artist's lid vertices over the registered lid margins close as the registered ones do.
-    reference_vertices = blend.vertices_at(0.5)
-    reference_shapes = transfer_for(model).transfer(reference_vertices, unfold=False)
-    eye = next(margin for margin in margins() if margin.name == "eye_left")
-    upper = trimesh.proximity.ProximityQuery(trimesh.PointCloud(vertices)).vertex(
-        reference_vertices[eye.upper]
-    )[1]
-    lower_points = reference_vertices[eye.lower[:, 0]]
-    lower = trimesh.proximity.ProximityQuery(trimesh.PointCloud(vertices)).vertex(lower_points)[1]
-    open_gap = np.linalg.norm(vertices[upper] - vertices[lower], axis=1).mean()
-    shut = vertices + blink
-    closed_gap = np.linalg.norm(shut[upper] - shut[lower], axis=1).mean()
-    assert closed_gap < 0.3 * open_gap, (closed_gap, open_gap)
-    assert reference_shapes.deltas.shape[1] == 9409
+    # The cartoon head has openings of its own: its own lids and lips shut, not only the registered ones.
+    assert [c.opening for c in expressions.closure] == ["eye_right", "eye_left", "lips"]
+    for closure in expressions.closure:
+        assert closure.closable and closure.ratio <= LID_CLOSED, closure
+        assert closure.crossing <= OWN_CROSSING * closure.open_gap, closure
+    assert all(c.ratio <= LID_CLOSED for c in expressions.registered_closure)
 
 
 def test_a_face_without_eye_or_mouth_openings_still_gets_expressions(transfer, cartoon_blend, caplog):
@@ -173,6 +166,10 @@ def test_eyes_and_lips_close_on_every_demo_style_and_real_head(model, held_out, 
         face = registration.source
         assert on_own_mesh.deltas.shape[1] == len(face.vertices), name
         assert on_own_mesh.turned.sum() == 0, (name, dict(zip(on_own_mesh.names, on_own_mesh.turned)))
+        for closure in on_own_mesh.closure:
+            if closure.closable:  # the mesh has an opening of its own there
+                assert closure.ratio <= LID_CLOSED, (name, closure)
+                assert closure.crossing <= OWN_CROSSING * closure.open_gap, (name, closure)
         vertices = blend.own_mesh.frame.to_canonical(blend.own_vertices_at(0.5))
         posed = vertices[None] + on_own_mesh.deltas
         posed[on_own_mesh.names.index("mouthClose")] += on_own_mesh.delta("jawOpen")

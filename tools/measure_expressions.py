@@ -2,7 +2,9 @@
 
 ``python tools/measure_expressions.py [--rounds 5] [--sheet docs/expressions.png]`` prints a
 Markdown table (docs/expressions.md). Each style is blended with the demo human at t = 0.5; the
-times are the median and p90 of ``--rounds`` transfers of all 53 shapes.
+closed gap at full closure is given on the registered face the shapes are solved on and, for an
+artist's mesh with openings of its own, on it; the crossing and folds are where the artist sees
+them; the times are the median and p90 of ``--rounds`` transfers of all 53 shapes.
 """
 
 from __future__ import annotations
@@ -56,8 +58,8 @@ def main(argv=None) -> int:
     human, cartoon = facecore.demo_faces()
     transfer = transfer_for(model)
     print(
-        "| style | vertices | lids closed (L / R) | lips closed | deepest crossing | folds | "
-        "53 shapes, median / p90 |"
+        "| style | vertices | registered face: lids (L / R), lips | artist's mesh: lids (L / R), lips | "
+        "deepest crossing | folds | 53 shapes, median / p90 |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|")
     sheet = []
@@ -70,11 +72,16 @@ def main(argv=None) -> int:
             started = time.perf_counter()
             expressions = expressions_at(blend, args.threshold)
             times.append(time.perf_counter() - started)
-        closure = {c.opening: c for c in transfer.transfer(reference_vertices).closure}
+        shapes = transfer.transfer(reference_vertices, unfold=blend.own_mesh is None)
+        registered = {c.opening: c for c in shapes.closure}
+        own = {c.opening: c for c in expressions.closure} if blend.own_mesh is not None else None
 
-        def ratio(opening, closure=closure):
-            c = closure[opening]
-            return f"{100 * c.ratio:.1f} %" if c.closable else "no opening"
+        def ratios(closure):
+            if closure is None:
+                return "(the same face)"
+            cells = [f"{100 * c.ratio:.1f} %" if c.closable else "none" for c in
+                     (closure["eye_left"], closure["eye_right"], closure["lips"])]  # fmt: skip
+            return f"{cells[0]} / {cells[1]}, {cells[2]}"
 
         result = blend.at(args.threshold)
         vertices = result.vertices
@@ -85,9 +92,9 @@ def main(argv=None) -> int:
         posed[close] += expressions.deltas[expressions.names.index("jawOpen")]
         ignored = creases(vertices, result.faces)
         folds = int((folded(posed, result.faces) & ~ignored).sum())
-        crossing = max(c.crossing for c in closure.values())
+        crossing = max(c.crossing for c in expressions.closure)
         print(
-            f"| {name} | {len(vertices):,} | {ratio('eye_left')} / {ratio('eye_right')} | {ratio('lips')} | "
+            f"| {name} | {len(vertices):,} | {ratios(registered)} | {ratios(own)} | "
             f"{crossing:.3f} cm | {folds} | {percentile(times, 50):.0f} / {percentile(times, 90):.0f} ms |"
         )
         if name in ("demo cartoon", "goblin.ply", "snoutx10k"):
