@@ -212,8 +212,8 @@ class ExpressionPanel(QtWidgets.QWidget):
         window, state = self.window, self.window.state
         if state is None or state.expressions_current or self.worker is not None:
             return  # closed, done, or made when the running worker finishes
-        if window.slider.isSliderDown():
-            self.timer.start(SETTLE_MS)
+        if window.slider.isSliderDown() or (window.isVisible() and not all(v.framed for v in window.views)):
+            self.timer.start(SETTLE_MS)  # a drag, and the window's first frames, come first
             return
         key = (state.blend, state.threshold)
         if key == self._failed_for:
@@ -262,7 +262,11 @@ class ExpressionPanel(QtWidgets.QWidget):
             self._arrived(make_targets(state.result_at()))
 
     def stop(self) -> None:
-        """Stop making targets (the window closes)."""
+        """Stop making targets (the window closes), and let go of the last ones made: they hold
+        the blend and so the model, whose Cholesky factor must be freed before the interpreter
+        tears cholespy down, while the window itself may live on in a frozen cycle (cli.entry)."""
         self.timer.stop()
         if self.worker is not None:
             self.worker.wait()
+            self.worker.job = None
+        self._made = []

@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import os
 import sys
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
 
 from .window import EmbodyWindow  # isort: skip  (before Qt: see window.py)
+from .state import WindowState, open_state, opening_faces  # isort: skip
 import facecore  # isort: skip
 from facecore.errors import CancelledError  # isort: skip
-from facecore.prepare import prepare_file  # isort: skip
 from PySide6 import QtCore, QtGui, QtWidgets  # isort: skip
 
 APPLICATION = "embody"
@@ -54,29 +55,28 @@ def _model_with_progress(app: QtWidgets.QApplication, terminal=None) -> facecore
         dialog.close()
 
 
-def _faces(human: str | None, artistic: str | None, model) -> tuple[object, object]:
-    """The faces to open the window on: files (registered when needed) or the embedded demo faces."""
-    demo_human, demo_artistic = facecore.demo_faces()
-    return tuple(
-        demo if path is None else prepare_file(path, model)
-        for path, demo in ((human, demo_human), (artistic, demo_artistic))
-    )
-
-
 def open_window(
     human: str | None = None,
     artistic: str | None = None,
     threshold: float = 0.5,
     model_path: str | None = None,
     progress=None,
+    *,
+    pending: Future[WindowState] | None = None,
 ) -> EmbodyWindow:
     """Show the window on the given mesh files (the demo faces for what is not given), with the
     model from ``model_path`` or the cached default (built behind a progress dialog the first
-    time, reporting also to ``progress(fraction, message)``)."""
+    time, reporting also to ``progress(fraction, message)``). ``pending`` is the ``open_state``
+    of these arguments when the caller started it already (the command line, before Qt loads)."""
     facecore.blend.check_threshold(threshold)
+    if pending is None and (model_path or facecore.model.default_model_path().exists()):
+        pending = open_state(human, artistic, threshold, model_path)
     app = application()
-    model = facecore.load_model(model_path) if model_path else _model_with_progress(app, progress)
-    window = EmbodyWindow(model, *_faces(human, artistic, model), threshold)
+    if pending is None:
+        model = _model_with_progress(app, progress)
+        window = EmbodyWindow(model, *opening_faces(human, artistic, model), threshold)
+    else:
+        window = EmbodyWindow(pending=pending)
     window.show()
     return window
 

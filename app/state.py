@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from facecore.expressions import Expressions, character_targets, expressions_at
 from facecore.frames import export_scale
 from facecore.gltf import GLB_SUFFIX
 from facecore.meshio import Face
-from facecore.prepare import FaceInput, PreparedFace, blend_input, prepare
+from facecore.prepare import FaceInput, PreparedFace, blend_input, prepare, prepare_file
 from facecore.registration import Registration
 from facecore.style import Style
 
@@ -160,6 +161,34 @@ def prepare_faces(
         staged(0.0, "preparing")
         prepared[role] = prepare(source, model, staged)
     return prepared
+
+
+def opening_faces(human: str | None, artistic: str | None, model) -> tuple:
+    """The faces to open the window on: files (registered when needed) or the embedded demo faces."""
+    demo_human, demo_artistic = facecore.demo_faces()
+    return tuple(
+        demo if path is None else prepare_file(path, model)
+        for path, demo in ((human, demo_human), (artistic, demo_artistic))
+    )
+
+
+def open_state(
+    human: str | None, artistic: str | None, threshold: float, model_path: str | None
+) -> Future[WindowState]:
+    """The state the window opens on, made in a thread: the model from ``model_path`` or the cached
+    default (which must exist: building it needs the GUI's progress dialog), the faces
+    (``opening_faces``) and the first blend. They overlap loading Qt and VTK and building the
+    window, which wait mostly on other things than Python (the X server, OpenGL, the linker)."""
+
+    def make() -> WindowState:
+        model = facecore.load_model(model_path)
+        return WindowState(model, *opening_faces(human, artistic, model), threshold)
+
+    executor = ThreadPoolExecutor(1, thread_name_prefix="embody-open")
+    try:
+        return executor.submit(make)
+    finally:
+        executor.shutdown(wait=False)
 
 
 class WindowState:

@@ -256,6 +256,12 @@ class FaceView(QVTKRenderWindowInteractor):
         else:
             self._framed = None
 
+    @property
+    def framed(self) -> bool:
+        """Whether VTK holds a frame of the shown scene (one was rendered since the last change
+        asked for while hidden)."""
+        return self._framed is not None
+
     def _on_frame(self, *_) -> None:
         self._framed = self.ren_win.GetSize()
 

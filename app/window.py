@@ -12,6 +12,7 @@ The expression panel beside the viewports (``posing``) poses the result.
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future
 from typing import TYPE_CHECKING
 
 # Everything big is imported before Qt on purpose: once PySide6 is loaded it reads the source of
@@ -49,13 +50,25 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         The slider's start value in [0, 1].
     settings : QSettings, optional
         Where recent files are kept (the user's embody settings by default).
+    pending : Future of WindowState, optional
+        Instead of the four above: the state being made in another thread (``state.open_state``),
+        waited for once the viewports exist.
     """
 
-    def __init__(self, model: facecore.FaceModel, human, artistic, threshold=0.5, *, settings=None):
+    def __init__(
+        self,
+        model: facecore.FaceModel | None = None,
+        human=None,
+        artistic=None,
+        threshold=0.5,
+        *,
+        settings=None,
+        pending: Future[WindowState] | None = None,
+    ):
         super().__init__()
         self.setWindowTitle("embody")
         self._fit_screen()
-        self.state = WindowState(model, human, artistic, threshold)
+        self.state = WindowState(model, human, artistic, threshold) if pending is None else None
         self.recent = RecentFiles(settings if settings is not None else QtCore.QSettings("embody", "embody"))
         self.task: BackgroundTask | None = None
         self.picker: LandmarkPicker | None = None
@@ -74,13 +87,20 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
         self.views = (self.human_view, self.result_view, self.artistic_view)
         for view in self.views:
             views.addWidget(titled(view, central), 1)
-        self.posing = ExpressionPanel(self)
-        views.addWidget(self.posing)
         layout.addLayout(views, 1)
         self.human_view.dropped.connect(lambda path: self.open_face("human", path))
         self.artistic_view.dropped.connect(lambda path: self.open_face("artistic", path))
         layout.addLayout(self._build_controls(central))
         self.setCentralWidget(central)
+        if pending is not None:
+            try:
+                self.state = pending.result()
+            except BaseException:
+                for view in self.views:  # their render windows must not outlive a window never shown
+                    view.close()
+                raise
+        self.posing = ExpressionPanel(self)
+        views.addWidget(self.posing)
         self._build_menus()
 
         self.human_view.show_face(self.state.shown("human"))
@@ -90,6 +110,7 @@ class EmbodyWindow(FileActions, QtWidgets.QMainWindow):
 
         self._pending: float | None = None
         self._updating = False
+        threshold = self.state.threshold
         self.slider.setValue(round(threshold * SLIDER_STEPS))  # before it is connected: shown already
         self.slider.valueChanged.connect(self._on_slider)
         self.slider.sliderReleased.connect(lambda: self._commit("threshold", self.threshold))

@@ -153,7 +153,8 @@ def test_screenshot_command_writes_the_window_with_its_3d_content(model_file, tm
 
 def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_file, tmp_path):
     """The default start, through the console entry, in a fresh process: the window opens on the
-    demo faces, every viewport draws, and the start leaves out what it needs only later."""
+    demo faces, every viewport draws, the start leaves out what it needs only later, and the exit
+    frees everything cholespy's bindings would report as leaked."""
     import os
     import subprocess
     import sys
@@ -174,6 +175,7 @@ def test_embody_with_no_command_opens_the_window_and_times_its_opening(model_fil
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env
     )
     assert result.returncode == 0, result.stderr
+    assert "leaked" not in result.stderr, result.stderr
     # Qt keeps its caches under the application's name, not the script's ("-c" here); Mesa keeps
     # the shaders it compiled for VTK's windows under its own
     assert {path.name for path in (tmp_path / "cache").iterdir()} <= {"embody", "mesa_shader_cache"}
