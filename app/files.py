@@ -21,6 +21,7 @@ if TYPE_CHECKING:
     from .picker import LandmarkPicker
 
 EXPORT_FILTER = "OBJ (*.obj);;glTF binary (*.glb)"
+PHOTO_FILTER = "Images (*.png *.jpg *.jpeg *.webp *.bmp *.tif *.tiff);;All files (*)"
 MESH_FILTER = f"Meshes ({' '.join('*' + suffix for suffix in facecore.meshio.MESH_SUFFIXES)});;All files (*)"
 
 
@@ -50,6 +51,7 @@ class FileActions:
                 "Open &artistic face…", lambda: self.open_face("artistic"), "Ctrl+Shift+O", menu, toolbar
             ),
         ]
+        self.open_actions.append(self._action("Open human from &photo…", self.open_photo, menu=menu))
         self.recent_menu = menu.addMenu("Open &recent")
         demo_menu = menu.addMenu("&Demo faces")
         for name in facecore.demo.DEMO_MESHES:
@@ -111,6 +113,44 @@ class FileActions:
         if source.needs_landmarks:
             return self._pick_landmarks(role, source)
         self._load({role: source})
+        return True
+
+    def open_photo(self, path: str | None = None) -> bool:
+        """Make the human face from a photograph (``facecore.photo``), off the GUI thread.
+
+        Returns
+        -------
+        bool
+            False when nothing will change (cancelled, busy); True when the face is loading.
+        """
+        if self.busy:
+            self.statusBar().showMessage("still loading the last face; wait or cancel it first")
+            return False
+        if path is None:
+            path, _ = QtWidgets.QFileDialog.getOpenFileName(
+                self, "Open human from photo", self.recent.folder(), PHOTO_FILTER
+            )
+            if not path:
+                return False
+        state = self.state
+
+        def job(progress):
+            from facecore.photo import face_from_photo
+
+            if progress is not None:
+                progress(0.05, "finding the face in the photo")
+            made = face_from_photo(path, state.model)
+            return made, state.load({"human": made.face}, None, progress)
+
+        def done(result) -> None:
+            made, loaded = result
+            self._adopt(loaded, None, roles=["human"], session=False)
+            notes = "; ".join(made.messages)
+            self.statusBar().showMessage(
+                f"made the human from {Path(path).name}" + (f" ({notes})" if notes else "")
+            )
+
+        self._run(job, done, "Reading the photo…")
         return True
 
     def _pick_landmarks(self, role: str, source) -> bool:

@@ -255,9 +255,7 @@ def _solve_identity(
     g = camera.focal * rotation[None, :2, :] - offset[:, :, None] * rotation[None, None, 2, :]  # (468, 2, 3)
     h = camera.focal * translation[None, :2] - offset * translation[2]  # (468, 2)
     weight = 1.0 / camera.to_camera(points)[:, 2:3]
-    jacobian = (np.einsum("lad,ldm->lam", g, model.basis) * weight[:, :, None]).reshape(
-        -1, model.basis.shape[2]
-    )
+    jacobian = (np.matmul(g, model.basis) * weight[:, :, None]).reshape(-1, model.basis.shape[2])
     constant = ((np.einsum("lad,ld->la", g, model.mean) + h) * weight).ravel()
     noise = noise_cm * camera.focal / translation[2]  # in pixels at the face's depth
     normal = jacobian.T @ jacobian / noise**2 + np.eye(jacobian.shape[1])
@@ -312,6 +310,24 @@ def fit_landmarks(
     return coefficients, camera, residual
 
 
+def aligned_error(fitted: np.ndarray, truth: np.ndarray) -> float:
+    """Mean vertex distance (cm) of a fitted face from the true one after the similarity
+    (rotation, translation, scale) that best aligns it (Umeyama): a photo fixes neither the
+    face's place nor its size, so neither counts as error.
+
+    Parameters
+    ----------
+    fitted, truth : (n, 3) float64
+    """
+    a = fitted - fitted.mean(axis=0)
+    b = truth - truth.mean(axis=0)
+    u, singular, vt = np.linalg.svd(a.T @ b)
+    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rotation = u @ sign @ vt
+    scale = float((singular * np.diag(sign)).sum() / (a**2).sum())
+    return float(np.linalg.norm(scale * a @ rotation - b, axis=1).mean())
+
+
 def _choose(detections, image_scale: float, label) -> tuple[object, list[str]]:
     if not detections:
         raise PhotoError("no face found in the photo", label)
@@ -351,6 +367,13 @@ def face_from_photo(image, model=None, *, name: str | None = None) -> PhotoFace:
     DependencyError
         The ``photo`` extra (LiteRT) is not installed.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):  # 100 × 100 solves: a second BLAS thread costs 20× on a busy machine
+        return _face_from_photo(image, model, name)
+
+
+def _face_from_photo(image, model, name) -> PhotoFace:
     from .photo_texture import photo_texture
 
     reference: Reference = getattr(model, "reference", model) or load_reference()

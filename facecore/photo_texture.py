@@ -96,17 +96,28 @@ def _normals() -> VertexNormals:
     return VertexNormals(reference.faces, reference.n_vertices)
 
 
-def _sample(image: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear samples (k, 3) float32 of an image at pixel positions (k, 2), and whether each
-    position is inside it."""
-    import scipy.ndimage as ndi
+@numba.njit(cache=True)
+def _bilinear(image, pixels, out):
+    height, width = image.shape[0], image.shape[1]
+    for k in range(pixels.shape[0]):
+        x = min(max(pixels[k, 0] - 0.5, 0.0), width - 1.0)
+        y = min(max(pixels[k, 1] - 0.5, 0.0), height - 1.0)
+        x0, y0 = int(x), int(y)
+        x1, y1 = min(x0 + 1, width - 1), min(y0 + 1, height - 1)
+        fx, fy = x - x0, y - y0
+        for c in range(3):
+            top = image[y0, x0, c] + fx * (image[y0, x1, c] - image[y0, x0, c])
+            bottom = image[y1, x0, c] + fx * (image[y1, x1, c] - image[y1, x0, c])
+            out[k, c] = top + fy * (bottom - top)
 
+
+def _sample(image: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples (k, 3) float32 of an (H, W, 3) image at pixel positions (k, 2), and
+    whether each position is inside it."""
     height, width = image.shape[:2]
     inside = (pixels[:, 0] >= 0) & (pixels[:, 0] <= width) & (pixels[:, 1] >= 0) & (pixels[:, 1] <= height)
-    coordinates = [pixels[:, 1] - 0.5, pixels[:, 0] - 0.5]
-    colours = np.stack(
-        [ndi.map_coordinates(image[..., c], coordinates, order=1, mode="nearest") for c in range(3)], axis=1
-    )
+    colours = np.empty((len(pixels), 3), np.float32)
+    _bilinear(image, np.ascontiguousarray(pixels), colours)
     return colours, inside
 
 
@@ -129,25 +140,41 @@ def _blurred(values: np.ndarray, texels: np.ndarray, sigma: float) -> np.ndarray
     return ndi.gaussian_filter(image.reshape(TEXTURE_SIZE, TEXTURE_SIZE), sigma, truncate=2.5).ravel()[texels]
 
 
+@functools.cache
+def _fill_blocks() -> np.ndarray:
+    """The FILL_SIZE² block each region texel falls in."""
+    texels = full_map().texels[_texel_region()[0]]
+    block = TEXTURE_SIZE // FILL_SIZE
+    return (texels // TEXTURE_SIZE // block) * FILL_SIZE + (texels % TEXTURE_SIZE) // block
+
+
+@functools.cache
+def _skin(model) -> np.ndarray:
+    """The model's average skin upsampled to (1024², 3) float32 (once per model)."""
+    return np.stack([upsample(model.skin[..., c].astype(np.float32), TEXTURE_SIZE) for c in range(3)], axis=2).reshape(
+        -1, 3
+    )
+
+
 def _fill_offset(difference: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """The photo's colour difference to the average skin, (1024², 3) float32 over the whole
-    layout, carried from where it is seen (``weight``, 1024²) to everywhere else."""
+    """The photo's colour difference to the average skin (k, 3) at the region's texels, weighted
+    by how much each is seen (k,), carried everywhere: (1024², 3) float32."""
     import scipy.ndimage as ndi
 
-    block = TEXTURE_SIZE // FILL_SIZE
-    w = weight.reshape(FILL_SIZE, block, FILL_SIZE, block).sum(axis=(1, 3))
-    wd = (difference * weight[:, None]).reshape(FILL_SIZE, block, FILL_SIZE, block, 3).sum(axis=(1, 3))
-    numerator = np.zeros_like(wd)
+    blocks = _fill_blocks()
+    count = FILL_SIZE * FILL_SIZE
+    w = np.bincount(blocks, weight, count).reshape(FILL_SIZE, FILL_SIZE)
+    wd = [np.bincount(blocks, weight * difference[:, c], count).reshape(FILL_SIZE, FILL_SIZE) for c in range(3)]
+    numerator = [np.zeros_like(w) for _ in range(3)]
     denominator = np.zeros_like(w)
     for sigma in FILL_SCALES:  # a few scales: the finest decide near the photo, the coarsest far from it
-        numerator += np.stack(
-            [ndi.gaussian_filter(wd[..., c], sigma, mode="nearest") for c in range(3)], axis=2
-        )
+        for c in range(3):
+            numerator[c] += ndi.gaussian_filter(wd[c], sigma, mode="nearest")
         denominator += ndi.gaussian_filter(w, sigma, mode="nearest")
-    offset = numerator / np.maximum(denominator, 1e-9)[..., None]
     if denominator.max() <= 1e-9:
-        offset[:] = 0.0
-    return np.stack([upsample(offset[..., c], TEXTURE_SIZE) for c in range(3)], axis=2).reshape(-1, 3)
+        return np.zeros((TEXTURE_SIZE * TEXTURE_SIZE, 3), np.float32)
+    offset = [(n / np.maximum(denominator, 1e-9)).astype(np.float32) for n in numerator]
+    return np.stack([upsample(o, TEXTURE_SIZE) for o in offset], axis=2).reshape(-1, 3)
 
 
 def photo_texture(image: np.ndarray, vertices: np.ndarray, camera, model) -> np.ndarray:
@@ -184,7 +211,7 @@ def photo_texture(image: np.ndarray, vertices: np.ndarray, camera, model) -> np.
     bary = np.ascontiguousarray(layout.bary[active])
     corners = np.ascontiguousarray(layout.corners[active])
     texels = layout.texels[active]
-    photo = image.astype(np.float32)
+    photo = np.ascontiguousarray(image, np.float32)
     colours, weights = [], []
     for partner in (np.arange(len(vertices)), model.mirror):  # the texel's own point, then its mirror
         points = _interpolate(bary, corners, np.ascontiguousarray(posed[partner]))
@@ -201,13 +228,6 @@ def photo_texture(image: np.ndarray, vertices: np.ndarray, camera, model) -> np.
         observed_weight, 1e-6
     )[:, None]
 
-    skin = np.stack([upsample(model.skin[..., c].astype(np.float32), TEXTURE_SIZE) for c in range(3)], axis=2)
-    skin = skin.reshape(-1, 3)
-    weight_image = np.zeros(TEXTURE_SIZE * TEXTURE_SIZE, np.float32)
-    weight_image[texels] = observed_weight
-    difference = np.zeros((TEXTURE_SIZE * TEXTURE_SIZE, 3), np.float32)
-    difference[texels] = observed - skin[texels]
-    fill = skin + _fill_offset(difference, weight_image)
-    result = fill
-    result[texels] = observed_weight[:, None] * observed + (1 - observed_weight)[:, None] * fill[texels]
-    return np.clip(np.round(result), 0, 255).astype(np.uint8).reshape(TEXTURE_SIZE, TEXTURE_SIZE, 3)
+    fill = _skin(model) + _fill_offset(observed - _skin(model)[texels], observed_weight)
+    fill[texels] = observed_weight[:, None] * observed + (1 - observed_weight)[:, None] * fill[texels]
+    return np.clip(np.round(fill), 0, 255).astype(np.uint8).reshape(TEXTURE_SIZE, TEXTURE_SIZE, 3)
