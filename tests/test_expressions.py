@@ -1,6 +1,7 @@
 """Expressions: the ICT shapes transferred onto results, their closure and folds, ARKit's names, GLB."""
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import pygltflib
@@ -242,3 +243,17 @@ def test_cli_blend_and_crowd_write_glb(model_file, tmp_path):
         "human-001.glb",
     ]
     check_glb(tmp_path / "crowd" / "human-001.glb", 9409)
+
+
+def test_the_docs_viseme_table_is_the_one_shipped():
+    page = (Path(__file__).resolve().parents[1] / "docs" / "expressions.md").read_text()
+    rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in page.splitlines()
+            if line.startswith("| viseme_")}  # fmt: skip
+    assert list(rows) == list(VISEME_NAMES)
+    for viseme, cell in rows.items():
+        weights = (
+            {}
+            if cell.startswith("(none")
+            else {name: float(weight) for name, weight in (part.split() for part in cell.split(", "))}
+        )
+        assert weights == VISEMES[viseme], viseme
