@@ -30,7 +30,7 @@ MIN_LOOP = 6
 FALLOFF_SHARE = 0.35
 """How far a margin's correction spreads over its lid, as a share of the opening's width."""
 
-CORRECTION_ROUNDS = 4
+CORRECTION_ROUNDS = 8
 """Rounds of the margins' correction (each takes up most of what the one before left)."""
 
 EYEBALL_CLEARANCE = 1.03

@@ -26,7 +26,7 @@ from facecore.expressions import (
 )
 
 LID_CLOSED = 0.15  # the bound: at eyeBlink = 1 the lid gap is at most 15 % of the open gap
-OWN_CROSSING = 0.025  # on an artist's own mesh, through at most 2.5 % of the opening
+OWN_CROSSING = 0.01  # on an artist's own mesh too, through at most 1 % of the opening
 
 
 @pytest.fixture(scope="module")
