@@ -20,6 +20,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg  # noqa: F401  (sp.linalg)
 from scipy.sparse.csgraph import connected_components, depth_first_order
 
+from .expressions import arc_fractions, pair_margins
+
 NEAR_SHARE = 0.75
 """A boundary loop belongs to an opening when its vertices lie within this share of the
 registered margin's width from the margin's centre."""
@@ -107,12 +109,6 @@ def _boundary_loops(triangles: np.ndarray, count: int) -> list[np.ndarray]:
     return loops
 
 
-def _arc_fractions(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    lengths = np.linalg.norm(np.diff(points[path], axis=0), axis=1)
-    total = lengths.sum()
-    return np.r_[0.0, np.cumsum(lengths)] / (total if total > 0 else 1.0)
-
-
 def _spread(
     adjacency: sp.csr_matrix,
     points: np.ndarray,
@@ -194,16 +190,12 @@ def own_openings(
         if points[first].mean(axis=0) @ up < points[second].mean(axis=0) @ up:
             first, second = second[::-1], first[::-1]
         # first runs from corner 0 to corner 1 along the upper margin; second back along the lower.
-        lower = second[::-1]
-        along = _arc_fractions(points, first)[1:-1]
-        stops = _arc_fractions(points, lower)
-        segment = np.clip(np.searchsorted(stops, along) - 1, 0, len(lower) - 2)
-        share = (along - stops[segment]) / np.maximum(stops[segment + 1] - stops[segment], 1e-300)
         upper = first[1:-1]
         if not len(upper):
             continue
-        pairs = np.stack([lower[segment], lower[segment + 1]], axis=1)
-        weights = np.stack([1.0 - share, share], axis=1)
+        pairs, weights = pair_margins(first, second, points)
+        lower = second[::-1]
+        along, stops = arc_fractions(first, points)[1:-1], arc_fractions(lower, points)
         difference = points[upper] - (
             points[pairs[:, 0]] * weights[:, :1] + points[pairs[:, 1]] * weights[:, 1:]
         )

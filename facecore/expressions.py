@@ -168,20 +168,34 @@ def _chain(graph: sp.csr_matrix, landmarks: np.ndarray, chain: tuple[int, ...]) 
     return np.array(path, np.int64)
 
 
-def _fractions(path: np.ndarray, points: np.ndarray) -> np.ndarray:
+def arc_fractions(path: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """How far along a path (k,) of point indices each of its points is, 0 to 1, (k,) float64."""
     lengths = np.linalg.norm(np.diff(points[path], axis=0), axis=1)
-    return np.r_[0.0, np.cumsum(lengths)] / lengths.sum()
+    return np.r_[0.0, np.cumsum(lengths)] / max(lengths.sum(), 1e-300)
 
 
-def _pair(upper: np.ndarray, lower: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pair_margins(upper: np.ndarray, lower: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The point of the lower margin as far along it, corner to corner, as each upper vertex is
-    along the upper margin: its segment and weights. Both margins run between the same corners,
-    the upper from the first to the second, the lower back."""
+    along the upper margin.
+
+    Parameters
+    ----------
+    upper : (k,) int64
+        The upper margin from the first corner to the second, corners included.
+    lower : (m,) int64
+        The lower margin from the second corner back to the first.
+    points : (n, 3) float64
+
+    Returns
+    -------
+    segments : (k - 2, 2) int64, weights : (k - 2, 2) float64
+        For each upper vertex but the corners, the lower segment and the point on it.
+    """
     lower = lower[::-1]
-    along = _fractions(upper, points)[1:-1]
-    stops = _fractions(lower, points)
+    along = arc_fractions(upper, points)[1:-1]
+    stops = arc_fractions(lower, points)
     segment = np.clip(np.searchsorted(stops, along) - 1, 0, len(lower) - 2)
-    share = (along - stops[segment]) / (stops[segment + 1] - stops[segment])
+    share = (along - stops[segment]) / np.maximum(stops[segment + 1] - stops[segment], 1e-300)
     return np.stack([lower[segment], lower[segment + 1]], axis=1), np.stack([1.0 - share, share], axis=1)
 
 
@@ -198,7 +212,7 @@ def margins() -> tuple[Margin, ...]:
     for name, (upper_chain, lower_chain) in MARGINS.items():
         upper = _chain(graph, reference.landmarks, upper_chain)
         lower = _chain(graph, reference.landmarks, lower_chain)
-        segments, weights = _pair(upper, lower, neutral)
+        segments, weights = pair_margins(upper, lower, neutral)
         upper = upper[1:-1]
         shape = opened if name == "lips" else neutral
         corners = reference.landmarks[[upper_chain[0], upper_chain[-1]]]

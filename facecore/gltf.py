@@ -28,7 +28,16 @@ import numpy as np
 from . import __version__
 from .errors import OutputError, ParameterError
 from .gradients import VertexNormals
-from .meshio import _SRGB_TO_LINEAR, MATERIAL, PNG_LEVEL, Face, _weld, png_bytes, write_files
+from .meshio import (
+    _SRGB_TO_LINEAR,
+    MATERIAL,
+    PNG_LEVEL,
+    Face,
+    _weld,
+    check_output_path,
+    png_bytes,
+    write_files,
+)
 
 GLB_SUFFIX = ".glb"
 ROUGHNESS = 0.8
@@ -60,16 +69,7 @@ def check_glb_path(path: str | os.PathLike) -> Path:
     OutputError
         Not a ``.glb``, a folder, in a folder that does not exist, or not writable.
     """
-    path = Path(path)
-    if path.suffix.lower() != GLB_SUFFIX:
-        raise OutputError(f"export path must end in {GLB_SUFFIX}", path)
-    if path.is_dir():
-        raise OutputError("is a folder", path)
-    if not path.parent.is_dir():
-        raise OutputError("folder does not exist", path.parent)
-    if not os.access(path.parent, os.W_OK):
-        raise OutputError("folder is not writable", path.parent)
-    return path
+    return check_output_path(path, GLB_SUFFIX)
 
 
 def _checked_targets(targets: Mapping[str, np.ndarray] | None, count: int) -> dict[str, np.ndarray]:

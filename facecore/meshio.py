@@ -736,17 +736,17 @@ def write_files(files: dict[Path, bytes], last: Path) -> None:
             backup.unlink(missing_ok=True)
 
 
-def check_output_path(path: str | os.PathLike) -> Path:
-    """Validate an OBJ export path before any work is done for it.
+def check_output_path(path: str | os.PathLike, suffix: str = ".obj") -> Path:
+    """Validate an export path (an OBJ's, or one ending in ``suffix``) before any work is done for it.
 
     Raises
     ------
     OutputError
-        Not an ``.obj``, a folder, in a folder that does not exist, or not writable.
+        Not ending in ``suffix``, a folder, in a folder that does not exist, or not writable.
     """
     path = Path(path)
-    if path.suffix.lower() != ".obj":
-        raise OutputError("export path must end in .obj", path)
+    if path.suffix.lower() != suffix:
+        raise OutputError(f"export path must end in {suffix}", path)
     if path.is_dir():
         raise OutputError("is a folder", path)
     if not path.parent.is_dir():
