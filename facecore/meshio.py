@@ -290,6 +290,9 @@ def _parts(loaded: trimesh.Scene, path: Path) -> list[_Part]:
         geometry = loaded.geometry[name]
         if isinstance(geometry, trimesh.Trimesh):
             moved = geometry.copy(include_cache=True)  # Scene.dump's copy would drop the file's normals
+            attributes = getattr(geometry.visual, "vertex_attributes", None)
+            if attributes:  # a texture visual's copy drops them, and with them a glTF's COLOR_0
+                moved.visual.vertex_attributes = dict(attributes)
             moved.apply_transform(transform)
             meshes.append(moved)
     if not meshes:

@@ -220,6 +220,10 @@ def test_a_vertex_coloured_face_carries_color_0(tmp_path):
     np.testing.assert_array_equal(_srgb8(linear), face.vertex_colors)  # sRGB in the face, linear in the file
     (mesh,) = trimesh.load_scene(path, process=False).geometry.values()
     assert len(mesh.visual.vertex_attributes["color"]) == len(face.vertices)
+    # embody reads its own export back with its colours (a texture visual's copy used to drop them).
+    again = facecore.load_face(path)
+    assert again.vertex_colors is not None
+    np.testing.assert_array_equal(again.vertex_colors, face.vertex_colors)
 
 
 @pytest.mark.parametrize("name", ["snoutx10k", "gsimone_suzanne"])
