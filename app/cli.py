@@ -529,24 +529,35 @@ def facecore_version() -> str:
         return "(not installed)"
 
 
+class _Version(argparse.Action):
+    """``--version``, as argparse's own, with the version read only when asked: reading the
+    installed metadata costs some 25 ms of every start."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        help = "show program's version number and exit" if help is None else help
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        formatter = parser._get_formatter()
+        formatter.add_text(f"embody {facecore_version()}")
+        parser._print_message(formatter.format_help(), sys.stdout)
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from facecore.blend import DEFAULT_MODE, MODES
-    from facecore.crowd import CROWD_MODES
-    from facecore.evaluate import (
-        DEFAULT_HUMANS,
-        DEFAULT_QUESTIONNAIRES,
-        DEFAULT_TEXTURE_HUMANS,
-        DEFAULT_THRESHOLDS,
-    )
+    # Only what the defaults need: the window's start does without the crowd and the evaluation.
+    from facecore.blend import CROWD_MODES, DEFAULT_MODE, MODES
     from facecore.frames import EXPORT_UNITS
     from facecore.model import DEFAULT_FACES
+    from facecore.observer import DEFAULT_QUESTIONNAIRES
+    from facecore.sweep import DEFAULT_HUMANS, DEFAULT_TEXTURE_HUMANS, DEFAULT_THRESHOLDS
 
     parser = argparse.ArgumentParser(
         prog="embody",
         description="Put a human's identity into an artistic face with one slider. "
         "With no command, opens the window on the embedded demo faces.",
     )
-    parser.add_argument("--version", action="version", version=f"embody {facecore_version()}")
+    parser.add_argument("--version", action=_Version)
     commands = parser.add_subparsers(dest="command")
 
     build = commands.add_parser("build-model", help="build (and cache) the face model")

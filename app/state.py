@@ -16,6 +16,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,7 +24,6 @@ import facecore
 from facecore.arkit import ARKIT_NAMES, UNAVAILABLE, VISEME_NAMES
 from facecore.blend import DEFAULT_MODE, MODES, check_amount, check_threshold
 from facecore.errors import ParameterError
-from facecore.expressions import Expressions, character_targets, expressions_at
 from facecore.frames import export_scale
 from facecore.gltf import GLB_SUFFIX
 from facecore.meshio import Face
@@ -32,6 +32,9 @@ from facecore.registration import Registration
 from facecore.style import Style
 
 from .session import FaceSource, Session
+
+if TYPE_CHECKING:
+    from facecore.expressions import Expressions
 
 ROLES = ("human", "artistic")
 CONTROLS = ("threshold", "mode", "human_hue")
@@ -117,7 +120,9 @@ class Targets:
 
 def make_targets(result: ResultAt) -> Targets:
     """Transfer every expression onto a result (0.1–0.3 s, more on a large own mesh: off the GUI
-    thread)."""
+    thread). The transfer is imported here, on its first use: the window opens without it."""
+    from facecore.expressions import character_targets, expressions_at
+
     expressions = expressions_at(result, result.t)
     targets = character_targets(expressions)
     stack = np.stack([targets[name] for name in TARGET_NAMES])

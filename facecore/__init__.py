@@ -17,6 +17,7 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 
 __version__ = "0.2.0"
 
+from . import lazy  # noqa: F401  (before numba and SciPy import what it defers)  isort: skip
 from . import jit  # noqa: F401  (numba's configuration, before any kernel runs)  isort: skip
 from .blend import DEFAULT_MODE, MODES, IdentityBlend, Selection
 from .demo import demo_faces
@@ -31,15 +32,40 @@ from .errors import (
     ParameterError,
     TopologyError,
 )
-from .expressions import Expressions, ExpressionTransfer, export_glb, expressions_at
 from .frames import Frame
-from .gltf import save_glb
 from .meshio import Face, load_face, save_obj
 from .model import FaceModel, build_model, load_model, save_model
 from .prepare import FaceInput, PreparedFace, prepare, prepare_file, read_input
 from .reference import Reference, load_reference
 from .registration import LandmarkError, Registration, RegistrationError, read_landmarks, register
 from .style import Style
+
+_ON_FIRST_USE = {
+    "Expressions": "expressions",
+    "ExpressionTransfer": "expressions",
+    "export_glb": "expressions",
+    "expressions_at": "expressions",
+    "save_glb": "gltf",
+    "expressions": "expressions",
+    "gltf": "gltf",
+}
+"""Names imported on first use, with their module: the window opens before it needs them."""
+
+
+def __getattr__(name: str):
+    if name not in _ON_FIRST_USE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from importlib import import_module
+
+    module = import_module(f"{__name__}.{_ON_FIRST_USE[name]}")
+    value = module if name == _ON_FIRST_USE[name] else getattr(module, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_ON_FIRST_USE})
+
 
 __all__ = [
     "DEFAULT_MODE",

@@ -55,6 +55,8 @@ MODE_LABELS = {
     "linear": "linear interpolation",
     "transfer": "deformation transfer",
 }
+CROWD_MODES = ("imprint", "ie")
+"""The modes a crowd is made in (``facecore.crowd``): the baselines are for comparison."""
 CHECKPOINT_SPACING = 12
 STAGES = ("selection", "pca", "rotations", "rhs", "solve", "texture")
 TEXTURE_SPACE = "tex"

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .blend import DEFAULT_MODE, IdentityBlend, check_threshold
+from .blend import CROWD_MODES, DEFAULT_MODE, IdentityBlend, check_threshold
 from .dataset import HELD_OUT_SEED_BASE, held_out_human
 from .errors import DatasetError, OutputError, ParameterError, WorkerError
 from .expressions import expressions_at, save_character, transfer_for
@@ -49,7 +49,6 @@ from .skin import skin_colours, texture_seed
 from .style import as_style
 from .uvlayout import TEXTURE_SIZE, downsample, pad_outside
 
-CROWD_MODES = ("imprint", "ie")
 CROWD_FORMATS = ("obj", "glb")
 CHARACTER_PNG_LEVEL = 1
 """zlib level of the characters' textures and the contact sheet: the fastest that still compresses
