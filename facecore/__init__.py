@@ -17,7 +17,6 @@ Pure library (numpy, scipy, trimesh, scikit-image, numba); the app and the CLI b
 
 __version__ = "0.2.0"
 
-from . import lazy  # noqa: F401  (before numba and SciPy import what it defers)  isort: skip
 from . import jit  # noqa: F401  (numba's configuration, before any kernel runs)  isort: skip
 from .blend import DEFAULT_MODE, MODES, IdentityBlend, Selection
 from .demo import demo_faces
