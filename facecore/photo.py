@@ -16,6 +16,12 @@ alternates two steps, a few times each:
   weights; with the weights' N(0, 1) prior as ridge term it is one 100 × 100 solve;
 - **pose and focal length, identity fixed**: Gauss–Newton on the rotation, the translation and
   the log focal length (held loosely near a portrait lens's by a prior), 7 unknowns.
+
+Where the landmarker puts a point depends on the pose, so the correspondence is also calibrated
+at 0° and ±20° yaw, and each identity solve uses it interpolated at the current fitted yaw
+(:meth:`LandmarkModel.at_yaw`). The landmarker's errors lean towards its own mean face, so the
+weights fitted are, last, mapped by a linear correction learnt on renders of dataset humans
+(``LandmarkModel.correction``), and the pose is refined for the corrected face.
 """
 
 from __future__ import annotations
@@ -151,6 +157,15 @@ class LandmarkModel:
         Each reference vertex's mirror partner.
     skin : (256, 256, 3) uint8
         The average generated skin in the reference UV layout.
+    yaws : (k,) float64
+        The head yaws (degrees, increasing) the landmarks were also calibrated at, one by one.
+    yaw_mean : (k, 468, 3) float64
+    yaw_basis : (k, 468, 3, 100) float64
+        ``mean`` and ``basis`` as calibrated at each of ``yaws`` (see :meth:`at_yaw`).
+    correction : (100, 100) float64
+        The learnt linear map from the fitted identity weights to the true ones (row vector on the
+        left): the landmarker's errors are not independent noise but lean towards its own mean
+        face, and this undoes the part of that a linear map can.
     """
 
     mean: np.ndarray
@@ -159,6 +174,23 @@ class LandmarkModel:
     barycentric: np.ndarray
     mirror: np.ndarray
     skin: np.ndarray
+    yaws: np.ndarray | None = None
+    yaw_mean: np.ndarray | None = None
+    yaw_basis: np.ndarray | None = None
+    correction: np.ndarray | None = None
+
+    def at_yaw(self, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """The landmarks' mean (468, 3) and basis (468, 3, 100) where the landmarker puts them on
+        a head turned by ``yaw`` degrees: linear between the calibrated yaws, the nearest one
+        beyond them (the landmarker's offsets from the surface points change with the pose)."""
+        if self.yaws is None:
+            return self.mean, self.basis
+        upper = int(np.clip(np.searchsorted(self.yaws, yaw), 1, len(self.yaws) - 1))
+        lower = upper - 1
+        t = float(np.clip((yaw - self.yaws[lower]) / (self.yaws[upper] - self.yaws[lower]), 0.0, 1.0))
+        mean = (1 - t) * self.yaw_mean[lower] + t * self.yaw_mean[upper]
+        basis = (1 - t) * self.yaw_basis[lower] + t * self.yaw_basis[upper]
+        return mean, basis
 
     def points(self, vertices: np.ndarray) -> np.ndarray:
         """The landmarks (468, 3) on a reference-topology face (9409, 3)."""
@@ -174,11 +206,29 @@ def landmark_model() -> LandmarkModel:
     with np.load(asset_path(FIT_ASSET).open("rb")) as data:
         triangles, barycentric = data["triangles"], data["barycentric"]
         mirror, skin = data["mirror"], data["skin"]
-    corners = reference.faces[triangles]
+        posed = (
+            [data[key] for key in ("yaws", "yaw_triangles", "yaw_barycentric")] if "yaws" in data else None
+        )
+        correction = data.get("correction")
     modes = reference.identity_modes[:, :FACE_VERTEX_COUNT]
-    basis = np.einsum("lk,mlkd->ldm", barycentric, modes[:, corners].astype(np.float64))
-    mean = np.einsum("lk,lkd->ld", barycentric, reference.vertices[corners])
-    return LandmarkModel(mean, basis, triangles, barycentric, mirror, skin)
+
+    def linear(triangles, barycentric):
+        corners = reference.faces[triangles]
+        basis = np.einsum("lk,mlkd->ldm", barycentric, modes[:, corners].astype(np.float64))
+        mean = np.einsum("lk,lkd->ld", barycentric, reference.vertices[corners])
+        return mean, basis
+
+    mean, basis = linear(triangles, barycentric)
+    yaws = yaw_mean = yaw_basis = None
+    if posed is not None:
+        order = np.argsort(posed[0])
+        yaws = np.asarray(posed[0], np.float64)[order]
+        each = [linear(posed[1][k], posed[2][k]) for k in order]
+        yaw_mean = np.array([m for m, _ in each])
+        yaw_basis = np.array([b for _, b in each])
+    return LandmarkModel(
+        mean, basis, triangles, barycentric, mirror, skin, yaws, yaw_mean, yaw_basis, correction
+    )
 
 
 def _initial_camera(points: np.ndarray, image_points: np.ndarray, focal: float, centre: np.ndarray) -> Camera:
@@ -245,18 +295,24 @@ def _refine_pose(camera: Camera, points: np.ndarray, image_points: np.ndarray, p
 
 
 def _solve_identity(
-    camera: Camera, model: LandmarkModel, points: np.ndarray, image_points: np.ndarray, noise_cm: float
+    camera: Camera,
+    model: tuple[np.ndarray, np.ndarray],
+    points: np.ndarray,
+    image_points: np.ndarray,
+    noise_cm: float,
 ) -> np.ndarray:
     """The ridge solve for the identity weights with the pose fixed (see the module's notes);
-    ``points`` (468, 3), the current fit's landmarks, give the depths the errors are divided by."""
+    ``model`` is the landmarks' mean (468, 3) and basis (468, 3, 100); ``points`` (468, 3), the
+    current fit's landmarks, give the depths the errors are divided by."""
+    mean, basis = model
     rotation, translation = camera.rotation, camera.translation
     offset = image_points - camera.centre  # (468, 2)
     # the reprojection error of point X along image axis a: (g_a · X + h_a) / depth
     g = camera.focal * rotation[None, :2, :] - offset[:, :, None] * rotation[None, None, 2, :]  # (468, 2, 3)
     h = camera.focal * translation[None, :2] - offset * translation[2]  # (468, 2)
     weight = 1.0 / camera.to_camera(points)[:, 2:3]
-    jacobian = (np.matmul(g, model.basis) * weight[:, :, None]).reshape(-1, model.basis.shape[2])
-    constant = ((np.einsum("lad,ld->la", g, model.mean) + h) * weight).ravel()
+    jacobian = (np.matmul(g, basis) * weight[:, :, None]).reshape(-1, basis.shape[2])
+    constant = ((np.einsum("lad,ld->la", g, mean) + h) * weight).ravel()
     noise = noise_cm * camera.focal / translation[2]  # in pixels at the face's depth
     normal = jacobian.T @ jacobian / noise**2 + np.eye(jacobian.shape[1])
     return np.linalg.solve(normal, -jacobian.T @ constant / noise**2)
@@ -269,6 +325,7 @@ def fit_landmarks(
     model: LandmarkModel | None = None,
     noise_cm: float = NOISE_CM,
     iterations: int = ITERATIONS,
+    correct: bool = True,
 ) -> tuple[np.ndarray, Camera, float]:
     """Fit the identity weights, head pose and focal length to 2-D landmarks.
 
@@ -283,6 +340,8 @@ def fit_landmarks(
         The landmark noise the N(0, 1) prior is weighed against (``NOISE_CM``).
     iterations : int
         Alternations of the identity solve and the pose update.
+    correct : bool
+        Apply the model's learnt ``correction`` to the weights (then the pose is refined once more).
 
     Returns
     -------
@@ -303,8 +362,14 @@ def fit_landmarks(
     points = model.mean
     for _ in range(iterations):
         camera = _refine_pose(camera, points, image_points, prior)
-        coefficients = _solve_identity(camera, model, points, image_points, noise_cm)
-        points = model.mean + model.basis @ coefficients
+        posed = model.at_yaw(camera.yaw_pitch_roll[0])
+        points = posed[0] + posed[1] @ coefficients
+        coefficients = _solve_identity(camera, posed, points, image_points, noise_cm)
+        points = posed[0] + posed[1] @ coefficients
+    if correct and model.correction is not None:
+        coefficients = coefficients @ model.correction
+        posed = model.at_yaw(camera.yaw_pitch_roll[0])
+        points = posed[0] + posed[1] @ coefficients
     camera = _refine_pose(camera, points, image_points, prior)
     residual = float(np.sqrt(np.mean(np.sum((camera.project(points) - image_points) ** 2, axis=1))))
     return coefficients, camera, residual

@@ -42,8 +42,9 @@ def _check_made(made, reference):
     assert face.texture.shape == (1024, 1024, 3) and face.texture.dtype == np.uint8
     # the coefficients are plausible under the N(0, 1) prior (100 modes: |w| about 10)
     assert np.linalg.norm(made.coefficients) < 20
-    # the fitted face lands on the landmarks found
-    assert made.residual < 0.08
+    # the fitted face lands on the landmarks found (the learnt correction moves it off them a little:
+    # the astronaut's smile, 5.4 % before it, is 8.3 % after)
+    assert made.residual < 0.09
 
 
 @pytest.mark.parametrize("which", ["astronaut", "hopper"])

@@ -43,6 +43,11 @@ SKIN_SIZE = 256
 SKINS = 64
 CALIBRATION_HUMANS = 24
 SIZE = 512
+CORRECTION_HUMANS = 200
+"""Further dataset humans (after the calibration's), rendered at each of ``YAWS``, to learn the
+correction of the fitted weights from."""
+CORRECTION_RIDGE = 3.0
+YAWS = (0.0, 20.0, -20.0)
 
 
 def correspondence(reference):
@@ -73,7 +78,7 @@ def calibrated(reference, triangles, barycentric):
         height = float(np.ptp(face[reference.landmarks][:, 1])) / 0.75
         distance = height / 0.55 / (2 * np.tan(np.radians(PORTRAIT_VIEW_ANGLE) / 2))
         focal = (SIZE / 2) / np.tan(np.radians(PORTRAIT_VIEW_ANGLE) / 2)
-        for yaw in (0.0, 20.0, -20.0):
+        for yaw in YAWS:
             image = render_portrait(face, texture, yaw=yaw, size=SIZE, head=head)
             found, _ = face_landmarks(image, detect_faces(image)[0])
             angle = np.radians(yaw)
@@ -90,14 +95,57 @@ def calibrated(reference, triangles, barycentric):
             offset[ray] = hits @ turn + centre - points[ray]
             offset[np.linalg.norm(offset, axis=1) > 2.0] = np.nan
             offsets.append(offset)
-    mean = np.nan_to_num(np.nanmean(np.array(offsets), axis=0))
+    offsets = np.array(offsets).reshape(CALIBRATION_HUMANS, len(YAWS), -1, 3)
     surface = trimesh.Trimesh(reference.vertices, reference.faces, process=False)
-    moved = np.einsum("lk,lkd->ld", barycentric, corners(reference.vertices)) + mean
-    closest, _, triangles = trimesh.proximity.closest_point(surface, moved)
-    barycentric = trimesh.triangles.points_to_barycentric(
-        reference.vertices[reference.faces[triangles]], closest
-    )
-    return triangles.astype(np.int64), barycentric, mean
+    start = np.einsum("lk,lkd->ld", barycentric, corners(reference.vertices))
+
+    def moved(offset):
+        mean = np.nan_to_num(np.nanmean(offset, axis=0))
+        closest, _, triangles = trimesh.proximity.closest_point(surface, start + mean)
+        weights = trimesh.triangles.points_to_barycentric(
+            reference.vertices[reference.faces[triangles]], closest
+        )
+        return triangles.astype(np.int64), weights, mean
+
+    # one correspondence over all poses, and one per pose (the landmarker's offsets depend on the yaw)
+    every = moved(offsets.reshape(-1, *offsets.shape[2:]))
+    each = [moved(offsets[:, k]) for k in range(len(YAWS))]
+    return every, each
+
+
+def _render(reference, weights, index, yaw):
+    from embody.render import render_portrait
+    from facecore.uvlayout import full_map
+
+    face = reference.identity_shapes(weights[None])[0]
+    head = reference.identity_shapes(weights[None], head=True)[0]
+    texture, _ = skin_texture(face, reference.landmarks, full_map(), texture_seed(index, DATASET_SEED))
+    return render_portrait(face, texture, yaw=yaw, size=SIZE, head=head)
+
+
+def correction(reference):
+    """The ridge regression of the true identity weights on the fitted ones (see the module's
+    notes), from ``CORRECTION_HUMANS`` dataset humans after the calibration's, each at ``YAWS``,
+    fitted with the just-written correspondence (``correct=False``)."""
+    from facecore.photo import fit_landmarks, landmark_model
+    from facecore.photo_landmarks import detect_faces, face_landmarks
+
+    landmark_model.cache_clear()
+    model = landmark_model()
+    every = np.random.default_rng(DATASET_SEED).standard_normal((CALIBRATION_HUMANS + CORRECTION_HUMANS, 100))
+    fitted, truth = [], []
+    for index in range(CALIBRATION_HUMANS, len(every)):
+        for yaw in YAWS:
+            image = _render(reference, every[index], index, yaw)
+            faces = detect_faces(image)
+            if not faces:
+                continue
+            found, _ = face_landmarks(image, faces[0])
+            fitted.append(fit_landmarks(found[:, :2], (SIZE, SIZE), model=model, correct=False)[0])
+            truth.append(every[index])
+    fitted, truth = np.array(fitted), np.array(truth)
+    normal = fitted.T @ fitted + CORRECTION_RIDGE * np.eye(fitted.shape[1])
+    return np.linalg.solve(normal, fitted.T @ truth), len(fitted)
 
 
 def average_skin(reference):
@@ -113,19 +161,25 @@ def average_skin(reference):
 if __name__ == "__main__":
     reference = load_reference()
     triangles, barycentric, distance = correspondence(reference)
-    triangles, barycentric, offset = calibrated(reference, triangles, barycentric)
+    (triangles, barycentric, offset), each = calibrated(reference, triangles, barycentric)
     mirrored = reference.vertices * np.array([-1.0, 1.0, 1.0])
     _, mirror = cKDTree(reference.vertices).query(mirrored)
     target = ROOT / "assets" / FIT_ASSET
-    np.savez_compressed(
-        target,
+    arrays = dict(
         triangles=triangles,
         barycentric=barycentric,
         distance=distance,
         offset=offset,
+        yaws=np.array(YAWS),
+        yaw_triangles=np.array([t for t, _, _ in each]),
+        yaw_barycentric=np.array([b for _, b, _ in each]),
         mirror=mirror.astype(np.int64),
         skin=average_skin(reference),
     )
+    np.savez_compressed(target, **arrays)  # the correspondence the correction is learnt through
+    arrays["correction"], renders = correction(reference)
+    np.savez_compressed(target, **arrays)
+    print(f"correction learnt from {renders} renders")
     print(
         f"wrote {target} ({target.stat().st_size / 1e3:.0f} kB); canonical vertices from the registered "
         f"reference: median {np.median(distance):.3f} cm, max {distance.max():.3f} cm; the landmarker's mean "

@@ -25,13 +25,16 @@ from PIL import Image
 import facecore
 from embody.render import render_portrait, save_png
 from facecore.dataset import HELD_OUT_SEED_BASE, identity_weights
-from facecore.photo import aligned_error, face_from_photo
+from facecore.photo import aligned_error, face_from_photo, landmark_model
 from facecore.skin import skin_texture, texture_seed
 from facecore.uvlayout import full_map
 
 ROOT = Path(__file__).resolve().parents[1]
 HUMANS = 20
 YAWS = (0.0, 20.0, -20.0)
+INNER_CM = 1.0
+"""The inner face: the vertices within this of a landmark's point on the reference (6,205 of 9,409;
+no neck, ears or back of the jaw), aligned and measured on their own."""
 
 
 def _network():
@@ -58,7 +61,10 @@ def _network():
 
 
 def accuracy(reference):
+    from scipy.spatial import cKDTree
+
     describe = _network()
+    inner = cKDTree(landmark_model().mean).query(reference.vertices)[0] < INNER_CM
     rows = []
     for index in range(HUMANS):
         weights = identity_weights(1, HELD_OUT_SEED_BASE + index)
@@ -69,10 +75,12 @@ def accuracy(reference):
         )
         diagonal = np.linalg.norm(np.ptp(truth, axis=0))
         average = aligned_error(reference.vertices, truth) / diagonal
+        average_inner = aligned_error(reference.vertices[inner], truth[inner]) / diagonal
         for yaw in YAWS:
             image = render_portrait(truth, texture, yaw=yaw, head=head)
             made = face_from_photo(image)
             error = aligned_error(made.face.vertices, truth) / diagonal
+            error_inner = aligned_error(made.face.vertices[inner], truth[inner]) / diagonal
             distance = np.nan
             if describe is not None:
                 fitted_head = reference.identity_shapes(made.coefficients[None], head=True)[0]
@@ -80,7 +88,7 @@ def accuracy(reference):
                 seen, fitted = describe(image), describe(again)
                 if seen is not None and fitted is not None:
                     distance = float(np.linalg.norm(seen - fitted))
-            rows.append((index, yaw, error, average, distance))
+            rows.append((index, yaw, error, average, distance, error_inner, average_inner))
             print(
                 f"human {index:2d} yaw {yaw:+.0f}°: {100 * error:.2f} % (average face {100 * average:.2f} %), "
                 f"network distance {distance:.3f}",
@@ -130,13 +138,15 @@ if __name__ == "__main__":
     )
     rows = accuracy(reference)
     print(
-        "| pose | mean vertex error (% of diagonal) | worst | average face | ratio | network distance (median) |"
+        "| pose | mean vertex error (% of diagonal) | worst | average face | ratio | network distance (median) "
+        "| inner face | average face, inner | ratio, inner |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for yaw in (*YAWS, None):
         part = rows if yaw is None else rows[rows[:, 1] == yaw]
         label = "all" if yaw is None else f"{yaw:+.0f}°"
         print(
             f"| {label} | {100 * part[:, 2].mean():.2f} | {100 * part[:, 2].max():.2f} | {100 * part[:, 3].mean():.2f} "
-            f"| {part[:, 2].mean() / part[:, 3].mean():.2f} | {np.nanmedian(part[:, 4]):.3f} |"
+            f"| {part[:, 2].mean() / part[:, 3].mean():.2f} | {np.nanmedian(part[:, 4]):.3f} "
+            f"| {100 * part[:, 5].mean():.2f} | {100 * part[:, 6].mean():.2f} | {part[:, 5].mean() / part[:, 6].mean():.2f} |"
         )
