@@ -151,9 +151,9 @@ def _fill_blocks() -> np.ndarray:
 @functools.cache
 def _skin(model) -> np.ndarray:
     """The model's average skin upsampled to (1024², 3) float32 (once per model)."""
-    return np.stack([upsample(model.skin[..., c].astype(np.float32), TEXTURE_SIZE) for c in range(3)], axis=2).reshape(
-        -1, 3
-    )
+    return np.stack(
+        [upsample(model.skin[..., c].astype(np.float32), TEXTURE_SIZE) for c in range(3)], axis=2
+    ).reshape(-1, 3)
 
 
 def _fill_offset(difference: np.ndarray, weight: np.ndarray) -> np.ndarray:
@@ -164,7 +164,9 @@ def _fill_offset(difference: np.ndarray, weight: np.ndarray) -> np.ndarray:
     blocks = _fill_blocks()
     count = FILL_SIZE * FILL_SIZE
     w = np.bincount(blocks, weight, count).reshape(FILL_SIZE, FILL_SIZE)
-    wd = [np.bincount(blocks, weight * difference[:, c], count).reshape(FILL_SIZE, FILL_SIZE) for c in range(3)]
+    wd = [
+        np.bincount(blocks, weight * difference[:, c], count).reshape(FILL_SIZE, FILL_SIZE) for c in range(3)
+    ]
     numerator = [np.zeros_like(w) for _ in range(3)]
     denominator = np.zeros_like(w)
     for sigma in FILL_SCALES:  # a few scales: the finest decide near the photo, the coarsest far from it
