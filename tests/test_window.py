@@ -561,3 +561,40 @@ def test_the_first_start_model_build_can_be_cancelled_and_reports_to_the_termina
         _model_with_progress(application(), lambda fraction, message: seen.append(message))
     assert seen, "the terminal saw no progress"
     assert not list(tmp_path.iterdir())
+
+
+def test_open_human_from_photo_makes_the_human_and_a_bad_photo_keeps_it(window, qtbot, tmp_path, monkeypatch):
+    import importlib.util
+    import os
+
+    from PySide6 import QtWidgets
+
+    if importlib.util.find_spec("ai_edge_litert") is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI must test the photo menu (tools/test.sh installs the photo extra)")
+        pytest.skip('the photo extra is not installed (pip install "embody[photo]")')
+    from matplotlib import cbook
+
+    with cbook.get_sample_data("grace_hopper.jpg") as stream:
+        photo = stream.name
+    action = next(a for a in window.open_actions if "photo" in a.text())
+    human_before = np.array(window.human_view.points)
+    monkeypatch.setattr(QtWidgets.QFileDialog, "getOpenFileName", lambda *args, **kwargs: (photo, ""))
+    action.trigger()
+    wait_loaded(window, qtbot)
+    qtbot.waitUntil(lambda: window._pending is None)
+    made = np.array(window.human_view.points)
+    assert made.shape == human_before.shape and np.abs(made - human_before).max() > 0.1
+    assert "grace_hopper.jpg" in window.statusBar().currentMessage()
+    # A photo with no face in it: one dialog naming the file, and the human made stays.
+    from PIL import Image
+    from skimage import data
+
+    cat = tmp_path / "chelsea.png"
+    Image.fromarray(data.chelsea()).save(cat)
+    shown = []
+    monkeypatch.setattr(QtWidgets.QMessageBox, "critical", lambda parent, title, text: shown.append(text))
+    assert window.open_photo(str(cat))
+    wait_loaded(window, qtbot)
+    assert len(shown) == 1 and "chelsea.png" in shown[0]
+    assert np.array_equal(np.array(window.human_view.points), made)
