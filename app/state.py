@@ -417,10 +417,7 @@ class WindowState:
 
     def result(self, t: float | None = None) -> Face:
         """The result face in the canonical frame, as the result viewport shows it."""
-        result = self.blend.at(self.threshold if t is None else t)
-        if self.blend.own_mesh is None:
-            return result
-        return result.with_vertices(self.blend.own_mesh.frame.to_canonical(result.vertices))
+        return self.blend.in_canonical_frame(self.blend.at(self.threshold if t is None else t))
 
     def export(self, path) -> list[Path]:
         """Write the result at the slider: a ``.glb`` with its expressions as morph targets (in

@@ -434,6 +434,13 @@ class IdentityBlend:
         self.timings["own_mesh"] = time.perf_counter() - started
         return moved
 
+    def in_canonical_frame(self, result: Face) -> Face:
+        """A result of :meth:`at` in the canonical frame (centimetres, Y up) every viewport and
+        export in metres shares: on the artist's own mesh it comes in the artist's units and frame."""
+        if self.own_mesh is None:
+            return result
+        return result.with_vertices(self.own_mesh.frame.to_canonical(result.vertices))
+
     def at(self, t: float, own_mesh: bool | None = None) -> Face:
         """The result face at threshold t ∈ [0, 1]: t = 1 is the artistic face, t = 0 the most identity.
 

@@ -13,6 +13,7 @@ on (most low-poly game heads) have no opening to close and are left as carried.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg  # noqa: F401  (sp.linalg)
 from scipy.sparse.csgraph import connected_components, depth_first_order
 
-from .expressions import arc_fractions, pair_margins
+from .expressions import PairedMargins, arc_fractions, pair_margins
+from .gradients import vertex_adjacency
 
 NEAR_SHARE = 0.75
 """A boundary loop belongs to an opening when its vertices lie within this share of the
@@ -40,7 +42,7 @@ EYEBALL_CLEARANCE = 1.03
 
 
 @dataclass(frozen=True)
-class OwnOpening:
+class OwnOpening(PairedMargins):
     """One opening of the artist's mesh: its margins paired, and the lids they pull.
 
     Indices are of the artist mesh's welded points (``OwnMeshTransfer.rest``).
@@ -72,16 +74,6 @@ class OwnOpening:
     spread_lower: sp.csr_matrix
     eyeballs: tuple
 
-    def differences(self, points: np.ndarray) -> np.ndarray:
-        lower = (
-            points[self.lower[:, 0]] * self.weights[:, :1] + points[self.lower[:, 1]] * self.weights[:, 1:]
-        )
-        return points[self.upper] - lower
-
-    def gap(self, points: np.ndarray) -> np.ndarray:
-        """Signed gap of each pair along its opening direction, (p,)."""
-        return np.einsum("pc,pc->p", self.differences(points), self.direction)
-
 
 def _boundary_loops(triangles: np.ndarray, count: int) -> list[np.ndarray]:
     """Each boundary loop's points, in order around it."""
@@ -93,20 +85,30 @@ def _boundary_loops(triangles: np.ndarray, count: int) -> list[np.ndarray]:
     if not len(boundary):
         return []
     graph = sp.coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=(count, count))
-    graph = (graph + graph.T).tocsr()
     _, labels = connected_components(graph, directed=False)
-    on_boundary = np.unique(boundary)
-    loops = []
-    for label in np.unique(labels[on_boundary]):
-        members = on_boundary[labels[on_boundary] == label]
-        start = members[0]
-        # Cut one edge at the start so that a depth-first walk runs once round the loop.
-        cut = graph.copy().tolil()
-        neighbour = graph.indices[graph.indptr[start]]
-        cut[start, neighbour] = cut[neighbour, start] = 0
-        order, _ = depth_first_order(cut.tocsr(), start, directed=False)
-        loops.append(order)
-    return loops
+    # One edge of each loop cut, so that a depth-first walk from its end runs once round the loop.
+    _, first_edge = np.unique(labels[boundary[:, 0]], return_index=True)
+    kept = np.ones(len(boundary), bool)
+    kept[first_edge] = False
+    cut = sp.coo_matrix((np.ones(kept.sum()), (boundary[kept, 0], boundary[kept, 1])), shape=(count, count))
+    cut = (cut + cut.T).tocsr()
+    return [depth_first_order(cut, start, directed=False)[0] for start in boundary[first_edge, 0]]
+
+
+_TOPOLOGY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _topology(own_mesh) -> tuple[list[np.ndarray], sp.csr_matrix]:
+    """An artist mesh's boundary loops and vertex adjacency, found once per mesh (the result
+    changes with every slider move; its topology does not)."""
+    found = _TOPOLOGY.get(own_mesh)
+    if found is None:
+        count = len(own_mesh.rest)
+        found = _TOPOLOGY[own_mesh] = (
+            _boundary_loops(own_mesh.triangles, count),
+            vertex_adjacency(own_mesh.triangles, count),
+        )
+    return found
 
 
 def _spread(
@@ -164,11 +166,8 @@ def own_openings(
     dict of str to OwnOpening
         Only the openings the artist's mesh has.
     """
-    loops = _boundary_loops(own_mesh.triangles, len(points))
+    loops, adjacency = _topology(own_mesh)
     rigid = own_mesh.part_of >= 0
-    edges = own_mesh.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    adjacency = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(points),) * 2)
-    adjacency = ((adjacency + adjacency.T) > 0).astype(np.float64).tocsr()
     found = {}
     for margin in margins:
         margin_points = reference_vertices[margin.upper]

@@ -343,11 +343,6 @@ def _preview(face: Face):
     return face.vertices.astype(np.float32), texture
 
 
-def _canonical(face: Face, blend: IdentityBlend) -> Face:
-    own = blend.own_mesh
-    return face if own is None else face.with_vertices(own.frame.to_canonical(face.vertices))
-
-
 def _make_one(position: int):
     """Make and export the character at ``position``: (position, files written, its preview or
     None, when it was done on the system-wide monotonic clock)."""
@@ -364,7 +359,9 @@ def _make_one(position: int):
     path = work.folder / f"{work.names[position]}.{work.format}"
     if work.format == "glb":
         written = [
-            save_character(_canonical(face, blend), expressions_at(blend, work.t), path, work.png_level)
+            save_character(
+                blend.in_canonical_frame(face), expressions_at(blend, work.t), path, work.png_level
+            )
         ]
     else:
         written = save_obj(face, path, png_level=work.png_level, scale=work.scale)

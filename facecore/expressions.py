@@ -30,7 +30,7 @@ import scipy.sparse as sp
 
 from .arkit import arkit_targets
 from .errors import ParameterError
-from .gradients import RestFrames, gradient_operator
+from .gradients import RestFrames, face_normals, gradient_operator, vertex_adjacency, vertex_face_incidence
 from .reference import FACE_VERTEX_COUNT, asset_path, load_reference
 from .solve import CholeskyFactor
 
@@ -106,8 +106,30 @@ def expression_shapes() -> tuple[tuple[str, ...], np.ndarray]:
     return names, deltas
 
 
+class PairedMargins:
+    """An opening's two margins, paired: each of ``upper`` (p,) with the point ``weights`` (p, 2)
+    along the segment ``lower`` (p, 2), apart along ``direction`` (p, 3) when open."""
+
+    upper: np.ndarray
+    lower: np.ndarray
+    weights: np.ndarray
+    direction: np.ndarray
+
+    def differences(self, vertices: np.ndarray) -> np.ndarray:
+        """Upper minus paired lower point, (..., p, 3), for vertices (..., n, 3)."""
+        lower = (
+            vertices[..., self.lower[:, 0], :] * self.weights[:, :1]
+            + vertices[..., self.lower[:, 1], :] * self.weights[:, 1:]
+        )
+        return vertices[..., self.upper, :] - lower
+
+    def gap(self, vertices: np.ndarray) -> np.ndarray:
+        """Signed gap of each pair along its opening direction, (..., p)."""
+        return np.einsum("...pc,pc->...p", self.differences(vertices), self.direction)
+
+
 @dataclass(frozen=True)
-class Margin:
+class Margin(PairedMargins):
     """One opening's margins: each upper-margin vertex paired with a point on the lower margin.
 
     Attributes
@@ -134,24 +156,12 @@ class Margin:
     width: float
     corners: np.ndarray
 
-    def differences(self, vertices: np.ndarray) -> np.ndarray:
-        """Upper minus paired lower point, (..., p, 3), for vertices (..., n, 3)."""
-        lower = (
-            vertices[..., self.lower[:, 0], :] * self.weights[:, :1]
-            + vertices[..., self.lower[:, 1], :] * self.weights[:, 1:]
-        )
-        return vertices[..., self.upper, :] - lower
-
-    def gap(self, vertices: np.ndarray) -> np.ndarray:
-        """Signed gap of each pair along its opening direction, (..., p)."""
-        return np.einsum("...pc,pc->...p", self.differences(vertices), self.direction)
-
 
 def _edge_graph(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
-    edges = np.unique(np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1), axis=0)
-    lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-    graph = sp.coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(len(vertices),) * 2).tocsr()
-    return graph + graph.T
+    """The mesh's edges weighted by their lengths, (n, n) symmetric."""
+    graph = vertex_adjacency(faces, len(vertices)).tocoo()
+    lengths = np.linalg.norm(vertices[graph.row] - vertices[graph.col], axis=1)
+    return sp.csr_matrix((lengths, (graph.row, graph.col)), shape=graph.shape)
 
 
 def _chain(graph: sp.csr_matrix, landmarks: np.ndarray, chain: tuple[int, ...]) -> np.ndarray:
@@ -333,7 +343,7 @@ class Expressions:
                 posed[k] = shut[own_mesh.welded]
                 closure.append(_closure(opening, name, _closure_label(shape), neutral, opened, shut))
         ignore = creases(vertices, faces)
-        turned = Unfolder(faces, len(vertices)).unfold(vertices, posed, ignore)
+        turned = _unfolder_for(own_mesh).unfold(vertices, posed, ignore)
         deltas = posed - vertices[None]
         deltas[close] -= deltas[jaw]
         return replace(
@@ -389,15 +399,19 @@ def _change_rows(change, base, rows):
     return rows
 
 
+@numba.njit(cache=True, inline="always")
+def _normal(points, a, b, c):
+    u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
+    w0, w1, w2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
+    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+
+
 @numba.njit(cache=True, fastmath=True)
 def _fold_mask(points, faces, normals, around, below, out):
     """out[t] = the cosine of triangle t's normal with the summed normals at its corners is under ``below``."""
     around[:] = 0.0
     for t in range(faces.shape[0]):
-        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
-        u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
-        w0, w1, w2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
-        n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+        n0, n1, n2 = _normal(points, faces[t, 0], faces[t, 1], faces[t, 2])
         normals[t, 0], normals[t, 1], normals[t, 2] = n0, n1, n2
         for corner in range(3):
             v = faces[t, corner]
@@ -429,8 +443,7 @@ def creases(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def slivers(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Triangles (T,) bool far smaller than the face's typical one (``SLIVER_SHARE``)."""
-    corners = vertices[faces]
-    areas = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    areas = np.linalg.norm(face_normals(vertices, faces), axis=1)
     return areas < SLIVER_SHARE * np.median(areas)
 
 
@@ -466,13 +479,6 @@ def _facing(points, faces, t, face_indptr, face_indices):
             s1 += m1
             s2 += m2
     return _cosine(n0, n1, n2, s0, s1, s2)
-
-
-@numba.njit(cache=True, inline="always")
-def _normal(points, a, b, c):
-    u0, u1, u2 = points[b, 0] - points[a, 0], points[b, 1] - points[a, 1], points[b, 2] - points[a, 2]
-    w0, w1, w2 = points[c, 0] - points[a, 0], points[c, 1] - points[a, 1], points[c, 2] - points[a, 2]
-    return u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
 
 
 @numba.njit(cache=True)
@@ -548,15 +554,8 @@ class Unfolder:
 
     def __init__(self, faces: np.ndarray, count: int):
         self.faces = np.ascontiguousarray(faces, np.int64)
-        edges = sp.coo_matrix(
-            (np.ones(3 * len(self.faces)), (self.faces.ravel(), np.roll(self.faces, 1, 1).ravel())),
-            shape=(count, count),
-        )
-        adjacency = ((edges + edges.T) > 0).tocsr()
-        incidence = sp.csr_matrix(
-            (np.ones(3 * len(self.faces)), (self.faces.ravel(), np.repeat(np.arange(len(self.faces)), 3))),
-            shape=(count, len(self.faces)),
-        )
+        adjacency = vertex_adjacency(self.faces, count)
+        incidence = vertex_face_incidence(self.faces, count)
         self.neighbours = adjacency.indptr.astype(np.int64), adjacency.indices.astype(np.int64)
         self.incidence = incidence.indptr.astype(np.int64), incidence.indices.astype(np.int64)
 
@@ -692,8 +691,7 @@ class ExpressionTransfer:
         deltas = self._anchored(self._solve(self.factor, rhs), np.arange(len(self.names)))
         closure = self._close(vertices, rhs, deltas)
         jaw, close = self.names.index("jawOpen"), self.names.index("mouthClose")
-        # mouthClose was solved with the jaw open; ARKit's shape is what it adds to jawOpen.
-        # mouthClose is still jawOpen + mouthClose here, as it was solved.
+        # mouthClose is solved and unfolded with the jaw open; ARKit's shape is what it adds to jawOpen.
         posed = vertices[None] + deltas
         rest_folded = creases(vertices, self.faces)
         turned = (
@@ -708,14 +706,13 @@ class ExpressionTransfer:
         jaw = self.names.index("jawOpen")
         shut = [self.names.index(name) for name in CLOSING]
         openings = {margin.name: margin for margin in self.margins}
-        closable = {}
-        for margin in self.margins:
-            neutral = margin.gap(vertices)
-            opened = margin.gap(vertices + deltas[jaw]) if margin.name == "lips" else neutral
-            closable[margin.name] = float(np.abs(opened).mean()) > OPEN_SHARE * margin.width * _scale(
-                vertices
-            )
         opened_lips = vertices + deltas[jaw]
+        scale = _scale(vertices)
+        closable = {
+            margin.name: float(np.abs(margin.gap(opened_lips if margin.name == "lips" else vertices)).mean())
+            > OPEN_SHARE * margin.width * scale
+            for margin in self.margins
+        }
         targets = []
         for index, name in zip(shut, CLOSING):
             # Every pair keeps the difference the plain transfer gave it, but the closing ones.
@@ -740,27 +737,16 @@ class ExpressionTransfer:
         report = []
         for index, name in zip(shut, CLOSING):
             for opening in CLOSING[name]:
-                margin = openings[opening]
-                if opening == "lips":
-                    open_gap = np.abs(margin.gap(vertices + deltas[jaw])).mean()
-                    label = "jawOpen + mouthClose"
-                else:
-                    open_gap = np.abs(margin.gap(vertices)).mean()
-                    label = name
-                gap = margin.gap(vertices + deltas[index])
-                # A face's own lips may overlap a little where they meet: only going deeper counts.
-                own_crossing = np.maximum(-margin.gap(vertices), 0.0)
-                crossing = float(np.maximum(-gap - own_crossing, 0.0).max())
-                report.append(
-                    Closure(
-                        opening,
-                        label,
-                        float(open_gap),
-                        float(np.abs(gap).mean()),
-                        crossing,
-                        closable[opening],
-                    )
+                opened = opened_lips if opening == "lips" else vertices
+                closure = _closure(
+                    openings[opening],
+                    opening,
+                    _closure_label(name),
+                    vertices,
+                    opened,
+                    vertices + deltas[index],
                 )
+                report.append(replace(closure, closable=closable[opening]))
         return tuple(report)
 
 
@@ -768,6 +754,18 @@ def _scale(vertices: np.ndarray) -> float:
     """The face's size relative to the reference, so margin widths (cm on ICT) fit any face."""
     reference = load_reference().vertices
     return float(np.linalg.norm(np.ptp(vertices, axis=0)) / np.linalg.norm(np.ptp(reference, axis=0)))
+
+
+_UNFOLDERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _unfolder_for(own_mesh) -> Unfolder:
+    """The unfolder of an artist's mesh, made once per mesh (its topology outlives every result)."""
+    unfolder = _UNFOLDERS.get(own_mesh)
+    if unfolder is None:
+        mesh = own_mesh.mesh
+        unfolder = _UNFOLDERS[own_mesh] = Unfolder(np.asarray(mesh.faces, np.int64), len(mesh.vertices))
+    return unfolder
 
 
 _TRANSFERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -844,9 +842,7 @@ def export_glb(blend, t: float, path, expressions: Expressions | None = None) ->
     from .gltf import check_glb_path  # pygltflib only for an export
 
     path = check_glb_path(path)
-    result = blend.at(t)
-    if blend.own_mesh is not None:
-        result = result.with_vertices(blend.own_mesh.frame.to_canonical(result.vertices))
+    result = blend.in_canonical_frame(blend.at(t))
     return save_character(result, expressions if expressions is not None else expressions_at(blend, t), path)
 
 

@@ -37,6 +37,16 @@ def vertex_face_incidence(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     )
 
 
+def vertex_adjacency(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+    """The (n, n) symmetric matrix with a 1 where two vertices share an edge."""
+    faces = np.asarray(faces)
+    edges = sp.coo_matrix(
+        (np.ones(faces.size), (faces.ravel(), np.roll(faces, 1, axis=1).ravel())),
+        shape=(n_vertices, n_vertices),
+    )
+    return ((edges + edges.T) > 0).astype(np.float64).tocsr()
+
+
 class VertexNormals:
     """Area-weighted unit vertex normals of a fixed topology, one sparse product per update.
 
