@@ -12,16 +12,19 @@ viewport has drawn what showing the window asked for, with the model already cac
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 import facecore
 
 from .window import EmbodyWindow  # isort: skip  (before Qt: see window.py)
+from .bare_window import OPENED as BARE_OPENED  # isort: skip
+from .bare_window import ROLES, seconds_since_process_start  # isort: skip
 from .start import application  # isort: skip
 from PySide6 import QtCore, QtWidgets  # isort: skip
 
@@ -82,37 +85,20 @@ def report_open(window: EmbodyWindow) -> int:
     while len(framed) < len(window.views):
         app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.WaitForMoreEvents, 50)
     app.processEvents()  # the blit of the last frame, and its window composition
-    print(f"{OPENED} {_seconds_since_process_start():.3f}", flush=True)
+    print(f"{OPENED} {seconds_since_process_start():.3f}", flush=True)
     window.close()
     return 0
 
 
-def _seconds_since_process_start() -> float:
-    """Seconds since this process started, from /proc on Linux.
-
-    Both readings count from boot on the same clock; /proc/stat's boot time is whole seconds, so
-    subtracting the start from it would add up to a second.
-    """
-    with open("/proc/self/stat") as stream:
-        start_ticks = int(stream.read().rsplit(")", 1)[1].split()[19])
-    with open("/proc/uptime") as stream:
-        uptime = float(stream.read().split()[0])
-    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+def _seconds_printed(command: list[str], marker: str) -> float:
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    line = next((line for line in result.stdout.splitlines() if line.startswith(marker)), None)
+    if result.returncode != 0 or line is None:
+        raise facecore.EmbodyError(f"the window did not open: {result.stderr.strip().splitlines()[-1:]}")
+    return float(line.split()[1])
 
 
-def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, float]:
-    """Median, p90 and worst seconds from process start to a shown, rendered window, over ``runs``
-    processes of ``embody app --time-open`` (on the cached default model, or ``model_path``)."""
-    command = [sys.executable, "-m", "embody", "app", "--time-open"]
-    if model_path:
-        command += ["--model", str(model_path)]
-    times = []
-    for _ in range(runs):
-        result = subprocess.run(command, capture_output=True, text=True, timeout=300)
-        line = next((line for line in result.stdout.splitlines() if line.startswith(OPENED)), None)
-        if result.returncode != 0 or line is None:
-            raise facecore.EmbodyError(f"the window did not open: {result.stderr.strip().splitlines()[-1:]}")
-        times.append(float(line.split()[1]))
+def _summary(times: list[float], runs: int) -> dict[str, float]:
     return {
         "median_s": float(np.median(times)),
         "p90_s": float(np.percentile(times, 90)),
@@ -120,6 +106,45 @@ def open_seconds(model_path: str | None = None, runs: int = 5) -> dict[str, floa
         "runs": runs,
         "seconds": times,
     }
+
+
+def open_seconds(model_path: str | None = None, runs: int = 5, floor_faces=None) -> dict[str, dict]:
+    """Seconds from process start to a shown, rendered window, over ``runs`` processes of
+    ``embody app --time-open`` (on the cached default model, or ``model_path``): median, p90 and
+    worst. With ``floor_faces`` (the npz ``bare_window`` reads), each run alternates with one of
+    the bare toolkit window on those meshes, so that both are timed under the same load."""
+    command = [sys.executable, "-m", "embody", "app", "--time-open"]
+    if model_path:
+        command += ["--model", str(model_path)]
+    bare = [sys.executable, "-m", "embody.bare_window", str(floor_faces)]
+    times, floor = [], []
+    for _ in range(runs):
+        times.append(_seconds_printed(command, OPENED))
+        if floor_faces is not None:
+            floor.append(_seconds_printed(bare, BARE_OPENED))
+    report = {"embody": _summary(times, runs)}
+    if floor:
+        report["toolkit_floor"] = _summary(floor, runs)
+    return report
+
+
+def write_floor_faces(window: EmbodyWindow, path) -> None:
+    """The three meshes ``window`` shows, as ``bare_window`` reads them."""
+    arrays = {}
+    for role, face in zip(
+        ROLES,
+        (window.state.shown("human"), window.state.result(), window.state.shown("artistic")),
+        strict=True,
+    ):
+        arrays.update(
+            {
+                f"{role}_vertices": face.vertices,
+                f"{role}_faces": face.faces,
+                f"{role}_uv": face.uv,
+                f"{role}_texture": face.texture,
+            }
+        )
+    np.savez(path, **arrays)
 
 
 def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: str | None = "goblin") -> dict:
@@ -131,8 +156,11 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
     window = EmbodyWindow(model, human, artistic, 0.5)
     window.resize(1500, 680)
     window.show()
+    folder = tempfile.TemporaryDirectory(prefix="embody-bench-")
+    floor_faces = Path(folder.name) / "faces.npz"
     try:
         app.processEvents()
+        write_floor_faces(window, floor_faces)
         report["display"]["result_viewport_px"] = [window.result_view.width(), window.result_view.height()]
         report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
         report["rounds"] = [drag_latency(window) for _ in range(rounds)]
@@ -151,7 +179,8 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
             }
     finally:
         window.close()
-    report["open"] = open_seconds(model_path)
+    with folder:
+        report["open"] = open_seconds(model_path, floor_faces=floor_faces)
     return report
 
 
@@ -174,9 +203,13 @@ def format_window_report(report: dict) -> str:
         own = report["own_mesh"]
         rows(f"same on the {own['name']}'s own mesh ({own['vertices']} vertices), full result", own["rounds"])
         rows(f"expression slider on the {own['name']}'s own mesh", own["expression_rounds"])
-    opened = report["open"]
-    lines.append(
-        f"window open (process start to rendered window, model cached): median {opened['median_s']:.2f} s, "
-        f"p90 {opened['p90_s']:.2f} s, max {opened['max_s']:.2f} s over {opened['runs']} runs"
-    )
+    titles = {
+        "embody": "window open (process start to rendered window, model cached)",
+        "toolkit_floor": "the same three textured viewports drawn by Qt and VTK alone (python -m embody.bare_window)",
+    }
+    for key, opened in report["open"].items():
+        lines.append(
+            f"{titles[key]}: median {opened['median_s']:.2f} s, p90 {opened['p90_s']:.2f} s, "
+            f"max {opened['max_s']:.2f} s over {opened['runs']} runs"
+        )
     return "\n".join(lines)

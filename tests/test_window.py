@@ -598,3 +598,30 @@ def test_open_human_from_photo_makes_the_human_and_a_bad_photo_keeps_it(window, 
     wait_loaded(window, qtbot)
     assert len(shown) == 1 and "chelsea.png" in shown[0]
     assert np.array_equal(np.array(window.human_view.points), made)
+
+
+def test_the_bare_toolkit_window_draws_the_shown_meshes_without_the_core(window, tmp_path):
+    """The opening benchmark's floor: the window's three meshes, written as the bench writes them,
+    open in a fresh process through Qt and VTK alone, and none of the library is imported."""
+    import subprocess
+    import sys
+
+    from embody.latency import write_floor_faces
+
+    faces = tmp_path / "faces.npz"
+    write_floor_faces(window, faces)
+    with np.load(faces) as arrays:
+        np.testing.assert_array_equal(arrays["result_vertices"], window.state.result().vertices)
+        assert arrays["artistic_texture"].shape == (1024, 1024, 3)
+    code = (
+        "import sys\n"
+        "from embody.bare_window import main\n"
+        f"code = main({str(faces)!r})\n"
+        "print('core', sorted(m for m in ('facecore', 'numba', 'scipy') if m in sys.modules))\n"
+        "sys.exit(code)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
+    assert 0 < float(lines["bare-window-open-seconds"]) < 120
+    assert lines["core"] == "[]"
