@@ -15,10 +15,11 @@ import sys
 
 import numpy as np
 from vtkmodules import vtkInteractionStyle, vtkRenderingOpenGL2  # noqa: F401  (the OpenGL classes)
-from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
-from vtkmodules.vtkCommonCore import vtkPoints
-from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
+from vtkmodules.util.numpy_support import numpy_to_vtk
+from vtkmodules.vtkCommonDataModel import vtkImageData
 from vtkmodules.vtkRenderingCore import vtkActor, vtkPolyDataMapper, vtkRenderer, vtkTexture
+
+from .scene import polydata
 
 from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor  # isort: skip  (Qt last)
 from PySide6 import QtCore, QtWidgets  # isort: skip
@@ -45,15 +46,7 @@ def _viewport(parent, arrays, role: str) -> QVTKRenderWindowInteractor:
     renderer = vtkRenderer()
     view.GetRenderWindow().AddRenderer(renderer)
     view.Initialize()
-    faces = np.asarray(arrays[f"{role}_faces"], np.int64)
-    points = vtkPoints()
-    points.SetData(numpy_to_vtk(np.asarray(arrays[f"{role}_vertices"], np.float64), deep=1))
-    cells = vtkCellArray()
-    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
-    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=1), numpy_to_vtkIdTypeArray(faces.ravel(), deep=1))
-    mesh = vtkPolyData()
-    mesh.SetPoints(points)
-    mesh.SetPolys(cells)
+    mesh = polydata(arrays[f"{role}_vertices"], arrays[f"{role}_faces"])
     mesh.GetPointData().SetTCoords(numpy_to_vtk(np.asarray(arrays[f"{role}_uv"], np.float64), deep=1))
     texels = np.ascontiguousarray(arrays[f"{role}_texture"][::-1, :, :3])
     image = vtkImageData()

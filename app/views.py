@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 from vtkmodules import vtkInteractionStyle, vtkRenderingOpenGL2  # noqa: F401  (the OpenGL classes)
-from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
-from vtkmodules.vtkCommonCore import vtkPoints, vtkUnsignedCharArray
-from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkImageData, vtkPolyData
+from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPolyData
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 from vtkmodules.vtkRenderingCore import (
     vtkActor,
@@ -35,6 +35,8 @@ import facecore
 from facecore.gradients import VertexNormals
 from facecore.meshio import MESH_SUFFIXES
 
+from .scene import polydata
+
 from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor  # isort: skip  (Qt last)
 from PySide6 import QtCore, QtWidgets  # isort: skip
 
@@ -45,20 +47,6 @@ BACKGROUND = "#2b2d31"
 def rgb(color: str) -> tuple[float, float, float]:
     """A ``#rrggbb`` colour as three floats in [0, 1]."""
     return tuple(int(color[i : i + 2], 16) / 255 for i in (1, 3, 5))
-
-
-def polydata(vertices: np.ndarray, faces: np.ndarray) -> vtkPolyData:
-    """A VTK triangle mesh of ``vertices`` (n, 3) and ``faces`` (m, 3), its points in float64."""
-    faces = np.asarray(faces, np.int64)
-    points = vtkPoints()
-    points.SetData(numpy_to_vtk(np.array(vertices, np.float64), deep=1))
-    cells = vtkCellArray()
-    offsets = np.arange(0, 3 * len(faces) + 1, 3, dtype=np.int64)
-    cells.SetData(numpy_to_vtkIdTypeArray(offsets, deep=1), numpy_to_vtkIdTypeArray(faces.ravel(), deep=1))
-    mesh = vtkPolyData()
-    mesh.SetPoints(points)
-    mesh.SetPolys(cells)
-    return mesh
 
 
 def dropped_mesh_path(mime: QtCore.QMimeData) -> str | None:
