@@ -5,8 +5,10 @@ embedded demo cartoon, the demo goblin mesh, and four of the eight creature head
 lugaru_rabbit, gsimone_suzanne, panda3d_panda_classic). The demo cartoon and alien meshes and the
 other four heads (frankie, lugaru_wolf, kivy_suzanne, panda3d_panda) are held out. Each variant is judged at equal geometric style retention by the evaluation's proportion
 observer and, with the evaluate extra installed, by the face-recognition network (the same
-three-alternative trials), beside the baselines. The imprint's rows all have the shipped gain
+three-alternative trials), beside the baselines, and, with the network, also at equal network
+distance from the artistic face (the distance between the two renders' descriptors). The imprint's rows all have the shipped gain
 (``IMPRINT_GAIN``) and differ in the humanising share h(t); the shipped one is marked.
+The variants are the last ones measured (docs/method.md records earlier ones and their tables).
 
     python tools/tune_imprint.py            # about 17 minutes on 2 cores with the network
 """
@@ -27,13 +29,10 @@ from facecore import imprint as imprinting
 from facecore.blend import IdentityBlend
 from facecore.dataset import held_out_human
 from facecore.demo import demo_mesh_path
-from facecore.gradients import GeometryFeatures
-from facecore.imprint import imprint_gains
 from facecore.registration import canonical_face
 
 TUNING_HUMANS = range(30, 42)
 THRESHOLDS = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0])
-IDENTITY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
 
 
 TUNING_HEADS = ("snoutx10k", "lugaru_rabbit", "gsimone_suzanne", "panda3d_panda_classic")
@@ -51,45 +50,6 @@ def styles(model) -> dict:
         path = next(p for p in (HEADS / name).iterdir() if p.stem == name and p.suffix in (".obj", ".glb"))
         looks[name] = facecore.prepare_file(path, model).face.vertices
     return looks
-
-
-class Pair:
-    """One human and one style: the pieces every variant reads."""
-
-    def __init__(self, model, human: np.ndarray, artistic: np.ndarray):
-        self.model = model
-        self.features = model.features(artistic)
-        self.gradients = self.features.gradients()
-        self.human = model.identity_features(human)
-        self.coefficients = {
-            name: space.project(self.human.space(name)) for name, space in model.spaces.items()
-        }
-        self.centroid = artistic.mean(axis=0)
-
-    def deviation(self, name: str, amounts) -> np.ndarray:
-        return (
-            (amounts * self.coefficients[name]).astype(np.float32) @ self.model.spaces[name].basis
-        ).astype(float)
-
-    def solve(self, gradients: np.ndarray) -> np.ndarray:
-        return self.model.solver.solve(gradients, self.centroid)
-
-    def added(self, amounts: dict) -> np.ndarray:
-        """The artistic features plus the human's coefficients times per-component amounts."""
-        n = self.model.reference.n_faces
-        rotation = self.features.log_rotation + self.deviation("logR", amounts["logR"]).reshape(n, 3)
-        stretch = self.features.stretch + self.deviation("S", amounts["S"]).reshape(n, 6)
-        return self.solve(GeometryFeatures(rotation, stretch).gradients())
-
-    def composed(self, a: np.ndarray) -> np.ndarray:
-        """The human's deformation scaled per triangle by a, composed onto the artistic gradient."""
-        a = a[:, None]
-        scaled = GeometryFeatures(a * self.human.log_rotation, IDENTITY + a * (self.human.stretch - IDENTITY))
-        return self.solve(scaled.gradients() @ self.gradients)
-
-
-def gains(model, gain: float) -> np.ndarray:
-    return imprint_gains(model.reference, model.average, gain)
 
 
 def with_humanise_share(share: float, at_zero: float | None = None, power: float = 1.0):
@@ -114,7 +74,7 @@ def with_humanise_share(share: float, at_zero: float | None = None, power: float
 def share_label(share: float, at_zero: float | None = None, power: float = 1.0) -> str:
     """``imprint, humanising share …`` for the tables, marked where it is the shipped setting."""
     at_zero = share if at_zero is None else at_zero
-    words = {2.0: "²", 3.0: "³"}
+    words = {1.0: "", 2.0: "²", 3.0: "³"}
     text = (
         f"{share:g}"
         if at_zero == share
@@ -126,19 +86,9 @@ def share_label(share: float, at_zero: float | None = None, power: float = 1.0) 
     return f"imprint, humanising share {text}" + (" (shipped)" if shipped else "")
 
 
-def variants(model) -> dict:
-    def uniform(pair, t):
-        return pair.added({name: 1.0 - t for name in model.spaces})
-
-    table = {
-        "add the deviation, all components × (1 − t)": uniform,
-    }
-    for gain in (3.0,):
-        g = gains(model, gain)
-        table[f"compose, inner face first (gain {gain:g}), no humanising"] = lambda pair, t, g=g: (
-            pair.composed(np.minimum(1.0, (1.0 - t) * g))
-        )
-    for setting in ((0.5,), (0.5, 1.0, 2.0), (0.5, 1.0, 3.0), (0.0,), (1.0,)):
+def variants() -> dict:
+    table = {}
+    for setting in ((0.5,), (0.0,), (0.0, 0.5, 1.0), (0.0, 1.0, 1.0)):
         table[share_label(*setting)] = with_humanise_share(*setting)
     return table
 
@@ -163,28 +113,26 @@ def main() -> None:
     human_features = evaluate.proportions(np.stack([h[reference.landmarks] for h in humans]))
     human_descriptors = network.descriptors(np.stack(humans)) if network else None
     looks = styles(model)
+    style_descriptors = network.descriptors(np.stack(list(looks.values()))) if network else None
     methods = {
         "linear interpolation": "linear",
         "deformation transfer": "transfer",
-        **variants(model),
+        **variants(),
     }
     curves = {}
     for label, method in methods.items():
         shape = (len(looks), len(humans), len(THRESHOLDS))
         distance, marks = np.empty(shape), np.empty(shape + (68, 3))
+        seen = np.full(shape, np.nan)
         results = np.empty(shape + (reference.n_vertices, 3))
         for s, artistic in enumerate(looks.values()):
             for h, human in enumerate(humans):
-                if isinstance(method, str) or method.__name__ == "blend":
-                    faces = facecore.Face(human, reference.faces), facecore.Face(artistic, reference.faces)
-                    at = (
-                        IdentityBlend(model, *faces, mode=method).vertices_at
-                        if isinstance(method, str)
-                        else method(model, *faces)
-                    )
-                else:
-                    pair = Pair(model, human, artistic)
-                    at = lambda t, pair=pair, method=method: method(pair, t)  # noqa: E731
+                faces = facecore.Face(human, reference.faces), facecore.Face(artistic, reference.faces)
+                at = (
+                    IdentityBlend(model, *faces, mode=method).vertices_at
+                    if isinstance(method, str)
+                    else method(model, *faces)
+                )
                 for k, t in enumerate(THRESHOLDS):
                     results[s, h, k] = at(t)
                     marks[s, h, k] = results[s, h, k][reference.landmarks]
@@ -203,6 +151,7 @@ def main() -> None:
             descriptors = network.descriptors(results.reshape(-1, reference.n_vertices, 3)).reshape(
                 shape + (-1,)
             )
+            seen = np.linalg.norm(descriptors - style_descriptors[:, None, None], axis=-1)
             rates.append(
                 np.stack(
                     [
@@ -212,27 +161,31 @@ def main() -> None:
                     axis=-1,
                 )
             )
-        curves[label] = distance, rates
+        curves[label] = distance, seen, rates
         print(f"measured {label}", file=sys.stderr)
     observers = ["proportion observer"] + (["network"] if network else [])
     for group, chosen in (
         ("the demo cartoon and goblin", [0, 1]),
         ("the four tuning creatures", [2, 3, 4, 5]),
     ):
-        means = {
-            label: (distance[chosen].mean(axis=(0, 1)), [r[chosen].mean(axis=0) for r in rates])
-            for label, (distance, rates) in curves.items()
-        }
-        top = min(d.max() for d, _ in means.values())
-        levels = top * np.arange(1, 6) / 5
-        for o, name in enumerate(observers):
-            print(f"\n**{name}, {group}, at equal geometric distance**\n")
-            print("| variant | " + " | ".join(f"{100 * level:.2f} %" for level in levels) + " |")
-            print("|---|" + "---:|" * len(levels))
-            for label, (distance, rates) in means.items():
-                order = np.argsort(distance, kind="stable")
-                row = np.interp(levels, distance[order], rates[o][order])
-                print(f"| {label} | " + " | ".join(f"{100 * r:.1f}" for r in row) + " |")
+        measures = [("geometric distance", 0, lambda level: f"{100 * level:.2f} %")]
+        if network:
+            measures.append(("network distance", 1, lambda level: f"{level:.3f}"))
+        for measure, m, shown in measures:
+            means = {
+                label: (curve[m][chosen].mean(axis=(0, 1)), [r[chosen].mean(axis=0) for r in curve[2]])
+                for label, curve in curves.items()
+            }
+            top = min(d.max() for d, _ in means.values())
+            levels = top * np.arange(1, 6) / 5
+            for o, name in enumerate(observers):
+                print(f"\n**{name}, {group}, at equal {measure}**\n")
+                print("| variant | " + " | ".join(shown(level) for level in levels) + " |")
+                print("|---|" + "---:|" * len(levels))
+                for label, (distance, rates) in means.items():
+                    order = np.argsort(distance, kind="stable")
+                    row = np.interp(levels, distance[order], rates[o][order])
+                    print(f"| {label} | " + " | ".join(f"{100 * r:.1f}" for r in row) + " |")
 
 
 if __name__ == "__main__":
