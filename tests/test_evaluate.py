@@ -2,8 +2,10 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -234,3 +236,45 @@ def test_evaluate_bad_input_gives_one_line(tmp_path, capsys, args, fragments):
 def test_evaluate_refuses_a_file_as_report_folder(tmp_path):
     (tmp_path / "report").write_text("")
     assert_one_line_error(run("evaluate", "-o", tmp_path / "report"), "report", "not a folder")
+
+
+PINNED = Path(__file__).parent / "data" / "evaluation_pinned.csv"
+PINNED_COLUMNS = ("geometry_distance", "texture_delta_e", "recognition_mean", "noiseless_mean")
+
+
+@pytest.mark.slow
+def test_a_small_evaluation_gives_the_pinned_numbers(model_file, tmp_path):
+    """The evaluation is seeded, so a run gives the numbers pinned in tests/data; and when a change
+    to the pipeline moves them, this fails, as a reminder that the docs' numbers (docs/results.md,
+    made by the commands shown there) must be made again. After such a change, pin the new
+    numbers with ``EMBODY_PIN=1 pytest tests/test_evaluate.py -k pinned``."""
+    report = tmp_path / "report"
+    result = run(
+        "evaluate", "--humans", 4, "--texture-humans", 1, "-t", 1, 0.8, 0.5, 0.2, 0,
+        "--questionnaires", 20, "--model", model_file, "-o", report,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    with (report / "evaluation.csv").open() as stream:
+        rows = [
+            {key: row[key] for key in ("table", "method", "style", "t", *PINNED_COLUMNS)}
+            for row in csv.DictReader(stream)
+        ]
+    if os.environ.get("EMBODY_PIN"):
+        PINNED.parent.mkdir(exist_ok=True)
+        with PINNED.open("w", newline="") as stream:
+            writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    with PINNED.open() as stream:
+        pinned = list(csv.DictReader(stream))
+    assert [(r["table"], r["method"], r["style"]) for r in rows] == [
+        (r["table"], r["method"], r["style"]) for r in pinned
+    ]
+
+    def values(table, key):
+        return np.array([float(r[key]) if r[key] else np.nan for r in table])
+
+    np.testing.assert_allclose(values(rows, "t"), values(pinned, "t"), rtol=1e-4, atol=1e-6)
+    for key in PINNED_COLUMNS:
+        tolerance = {"atol": 0.011} if "mean" in key else {"rtol": 1e-3, "atol": 1e-6}
+        np.testing.assert_allclose(values(rows, key), values(pinned, key), err_msg=key, **tolerance)
