@@ -276,5 +276,7 @@ def test_a_small_evaluation_gives_the_pinned_numbers(model_file, tmp_path):
 
     np.testing.assert_allclose(values(rows, "t"), values(pinned, "t"), rtol=1e-4, atol=1e-6)
     for key in PINNED_COLUMNS:
-        tolerance = {"atol": 0.011} if "mean" in key else {"rtol": 1e-3, "atol": 1e-6}
+        # A seeded trial near a tie may flip on another CPU (1.25 points of a style's mean); distances
+        # move continuously, so they are what a change of the pipeline shows in first.
+        tolerance = {"atol": 0.03} if "mean" in key else {"rtol": 1e-3, "atol": 1e-6}
         np.testing.assert_allclose(values(rows, key), values(pinned, key), err_msg=key, **tolerance)
