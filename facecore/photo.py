@@ -20,8 +20,12 @@ alternates two steps, a few times each:
 Where the landmarker puts a point depends on the pose, so the correspondence is also calibrated
 at 0° and ±20° yaw, and each identity solve uses it interpolated at the current fitted yaw
 (:meth:`LandmarkModel.at_yaw`). The landmarker's errors lean towards its own mean face, so the
-weights fitted are, last, mapped by a linear correction learnt on renders of dataset humans
-(``LandmarkModel.correction``), and the pose is refined for the corrected face.
+weights the fit ends with are not its own: they are a linear regression learnt on renders of
+dataset humans from the landmarker's whole output, its 468 points with their depths, similarity-
+aligned to their mean shape (:meth:`LandmarkModel.regressed`), unless they are implausible
+(``REGRESSION_NORM``, ``REGRESSION_RESIDUAL``: a smile); the pose is refined for that face.
+Without the depths (2-D points given), the fitted weights are mapped by a learnt linear
+correction instead (``LandmarkModel.correction``).
 """
 
 from __future__ import annotations
@@ -53,6 +57,11 @@ FOCAL_PRIOR = 2.0
 lens: 50 mm on a 35 mm camera's long side), and the log-spread allowed about it."""
 FOCAL_SPREAD = 0.7
 ITERATIONS = 4
+REGRESSION_NORM = 12.0
+"""Largest norm of the learnt regression's weights that is believed (the 1,800 training renders'
+are at most 8.1; 100 N(0, 1) weights have a norm of about 10)."""
+REGRESSION_RESIDUAL = 1.5
+"""Largest ratio of the regression's reprojection residual to the corrected fit's that is believed."""
 POSE_STEPS = 3
 FLIP = np.diag([1.0, -1.0, -1.0])
 """Canonical frame (Y up, face looking along +Z) to camera frame (x right, y down, looking along +z)."""
@@ -166,6 +175,13 @@ class LandmarkModel:
         The learnt linear map from the fitted identity weights to the true ones (row vector on the
         left): the landmarker's errors are not independent noise but lean towards its own mean
         face, and this undoes the part of that a linear map can.
+    template : (468, d) float64
+        The landmarker's mean output (d = 3: x, y and depth), centred and of unit norm, that each
+        landmark set is similarity-aligned to before the regression.
+    regression : (468 · d, 100) float64
+    regression_offset : (100,) float64
+        The learnt ridge regression of the true identity weights on the aligned landmarks
+        (flattened, row vector on the left), see :meth:`regressed`.
     """
 
     mean: np.ndarray
@@ -178,6 +194,20 @@ class LandmarkModel:
     yaw_mean: np.ndarray | None = None
     yaw_basis: np.ndarray | None = None
     correction: np.ndarray | None = None
+    template: np.ndarray | None = None
+    regression: np.ndarray | None = None
+    regression_offset: np.ndarray | None = None
+
+    def aligned(self, landmarks: np.ndarray) -> np.ndarray:
+        """Landmarks (468, ≥ d) as the regression sees them (468, d): centred, scaled to unit norm
+        and rotated onto ``template`` (the rotation that best aligns them, no reflection)."""
+        return align_to(landmarks[:, : self.template.shape[1]], self.template)
+
+    def regressed(self, landmarks: np.ndarray) -> np.ndarray:
+        """The identity weights (100,) the learnt regression gives for the landmarker's output
+        (468, 3): image x, y and depth, pixels. Nothing of the pose is left in the aligned points
+        but what the landmarker's own errors keep of it."""
+        return self.aligned(landmarks).ravel() @ self.regression + self.regression_offset
 
     def at_yaw(self, yaw: float) -> tuple[np.ndarray, np.ndarray]:
         """The landmarks' mean (468, 3) and basis (468, 3, 100) where the landmarker puts them on
@@ -210,6 +240,10 @@ def landmark_model() -> LandmarkModel:
             [data[key] for key in ("yaws", "yaw_triangles", "yaw_barycentric")] if "yaws" in data else None
         )
         correction = data.get("correction")
+        regression = [
+            np.asarray(data[key], np.float64) if key in data else None
+            for key in ("template", "regression", "regression_offset")
+        ]
     modes = reference.identity_modes[:, :FACE_VERTEX_COUNT]
 
     def linear(triangles, barycentric):
@@ -227,8 +261,19 @@ def landmark_model() -> LandmarkModel:
         yaw_mean = np.array([m for m, _ in each])
         yaw_basis = np.array([b for _, b in each])
     return LandmarkModel(
-        mean, basis, triangles, barycentric, mirror, skin, yaws, yaw_mean, yaw_basis, correction
+        mean, basis, triangles, barycentric, mirror, skin, yaws, yaw_mean, yaw_basis, correction, *regression
     )
+
+
+def align_to(points: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """Points (n, d) centred, scaled to unit Frobenius norm and rotated (Kabsch, no reflection) onto
+    ``template`` (n, d), itself centred and of unit norm."""
+    centred = points - points.mean(axis=0)
+    centred = centred / np.linalg.norm(centred)
+    u, _, vt = np.linalg.svd(centred.T @ template)
+    sign = np.ones(len(vt))
+    sign[-1] = np.sign(np.linalg.det(u @ vt))
+    return centred @ (u * sign) @ vt
 
 
 def _initial_camera(points: np.ndarray, image_points: np.ndarray, focal: float, centre: np.ndarray) -> Camera:
@@ -331,8 +376,9 @@ def fit_landmarks(
 
     Parameters
     ----------
-    image_points : (468, 2) float64
-        MediaPipe face-mesh landmarks, image pixels.
+    image_points : (468, 2) or (468, 3) float64
+        MediaPipe face-mesh landmarks, image pixels, with the landmarker's depths as a third
+        column if known (then the weights come from the model's learnt ``regression``).
     image_size : (width, height)
     model : LandmarkModel, optional
         The shipped correspondence by default.
@@ -341,7 +387,10 @@ def fit_landmarks(
     iterations : int
         Alternations of the identity solve and the pose update.
     correct : bool
-        Apply the model's learnt ``correction`` to the weights (then the pose is refined once more).
+        End with the learnt weights: the model's ``regression`` of the landmarks (with depths),
+        unless its weights' norm exceeds ``REGRESSION_NORM`` or it lands ``REGRESSION_RESIDUAL``
+        times farther from the landmarks than the alternative; else (and without depths) the
+        model's ``correction`` of the fitted weights. The pose is refined once more for them.
 
     Returns
     -------
@@ -351,7 +400,8 @@ def fit_landmarks(
         RMS reprojection error, pixels.
     """
     model = model if model is not None else landmark_model()
-    image_points = np.asarray(image_points, np.float64)[:, :2]
+    landmarks = np.asarray(image_points, np.float64)
+    image_points = landmarks[:, :2]
     centre = np.asarray(image_size, np.float64) / 2
     focal = FOCAL_PRIOR * max(image_size)
     # One log-unit of focal length costs as much as 1 / SPREAD pixels at every landmark, so the
@@ -366,13 +416,25 @@ def fit_landmarks(
         points = posed[0] + posed[1] @ coefficients
         coefficients = _solve_identity(camera, posed, points, image_points, noise_cm)
         points = posed[0] + posed[1] @ coefficients
+    candidates = [coefficients]
     if correct and model.correction is not None:
-        coefficients = coefficients @ model.correction
-        posed = model.at_yaw(camera.yaw_pitch_roll[0])
-        points = posed[0] + posed[1] @ coefficients
-    camera = _refine_pose(camera, points, image_points, prior)
-    residual = float(np.sqrt(np.mean(np.sum((camera.project(points) - image_points) ** 2, axis=1))))
-    return coefficients, camera, residual
+        candidates = [coefficients @ model.correction]
+    if correct and model.regression is not None and landmarks.shape[1] >= model.template.shape[1]:
+        candidates.insert(0, model.regressed(landmarks))
+    posed = model.at_yaw(camera.yaw_pitch_roll[0])
+    ends = []
+    for weights in candidates:
+        points = posed[0] + posed[1] @ weights
+        moved = _refine_pose(camera, points, image_points, prior)
+        residual = float(np.sqrt(np.mean(np.sum((moved.project(points) - image_points) ** 2, axis=1))))
+        ends.append((weights, moved, residual))
+    # The regression only knows faces like its training renders' (no expression): where it lands
+    # far off the landmarks or far out in the prior (a smile), the fit's own weights are kept.
+    if len(ends) == 2 and (
+        np.linalg.norm(ends[0][0]) > REGRESSION_NORM or ends[0][2] > REGRESSION_RESIDUAL * ends[1][2]
+    ):
+        return ends[1]
+    return ends[0]
 
 
 def aligned_error(fitted: np.ndarray, truth: np.ndarray) -> float:
@@ -458,7 +520,7 @@ def _face_from_photo(image, model, name) -> PhotoFace:
         raise PhotoError(f"no face found in the photo (the landmarker's confidence is {presence:.2f})", label)
     found = time.perf_counter()
     shape = (pixels.shape[1], pixels.shape[0])
-    coefficients, camera, residual = fit_landmarks(landmarks[:, :2], shape)
+    coefficients, camera, residual = fit_landmarks(landmarks, shape)
     vertices = reference.identity_shapes(coefficients[None])[0]
     fitted = time.perf_counter()
     texture = photo_texture(pixels, vertices, camera, landmark_model())

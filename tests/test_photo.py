@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import facecore
 
@@ -74,6 +75,39 @@ def test_rendered_held_out_human_fits(reference):
     error = aligned_error(made.face.vertices, truth) / diagonal
     assert error < 0.012, f"{100 * error:.2f} % of the diagonal"
     assert 12 < made.camera.yaw_pitch_roll[0] < 28
+
+
+def test_learnt_regression_ends_the_fit(reference):
+    """The fit's weights are the learnt regression of the landmarks with their depths, which sees
+    only their shape (not the pose), and on renders of held-out humans it beats the 2-D path (the
+    fitted weights' linear correction)."""
+    from embody.render import render_portrait
+    from facecore.dataset import HELD_OUT_SEED_BASE, identity_weights
+    from facecore.photo import fit_landmarks, landmark_model
+    from facecore.skin import skin_texture, texture_seed
+    from facecore.uvlayout import full_map
+
+    model = landmark_model()
+    assert model.regression.shape == (468 * 3, 100) and model.template.shape == (468, 3)
+    regressed, corrected = [], []
+    for index, yaw in ((3, 0.0), (7, -20.0), (11, 20.0)):
+        weights = identity_weights(1, HELD_OUT_SEED_BASE + index)
+        truth = reference.identity_shapes(weights)[0]
+        texture, _ = skin_texture(
+            truth, reference.landmarks, full_map(), texture_seed(index, HELD_OUT_SEED_BASE)
+        )
+        head = reference.identity_shapes(weights, head=True)[0]
+        made = face_from_photo(render_portrait(truth, texture, yaw=yaw, head=head))
+        assert np.allclose(made.coefficients, model.regressed(made.landmarks))
+        # the same landmarks turned, scaled and moved give the same weights
+        turn = Rotation.from_euler("xyz", [10, -15, 5], degrees=True).as_matrix()
+        moved = 1.7 * made.landmarks @ turn.T + [40.0, -25.0, 3.0]
+        assert np.allclose(model.regressed(moved), made.coefficients, atol=1e-6)
+        two_d, _, _ = fit_landmarks(made.landmarks[:, :2], made.image.shape[1::-1])
+        diagonal = np.linalg.norm(np.ptp(truth, axis=0))
+        regressed.append(aligned_error(made.face.vertices, truth) / diagonal)
+        corrected.append(aligned_error(reference.identity_shapes(two_d[None])[0], truth) / diagonal)
+    assert np.mean(regressed) < np.mean(corrected), (regressed, corrected)
 
 
 def test_no_face(reference):

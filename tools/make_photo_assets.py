@@ -1,5 +1,5 @@
 """Write ``assets/photo_fit.npz``, what ``facecore.photo`` needs besides the MediaPipe models
-(development tool, run once; takes about a minute).
+(development tool, run once; about 45 minutes on 2 cores, most of it rendering 1,800 portraits).
 
 - ``triangles`` (468,) int64, ``barycentric`` (468, 3) float64: where each MediaPipe face-mesh
   landmark sits on the reference face. Made from MediaPipe's canonical face mesh (the 468-vertex
@@ -13,6 +13,15 @@
   of that hit from the landmark's point (in the face's frame, hits farther than 2 cm dropped) is
   averaged over the 72 renders; each point moves by its mean offset and back onto the reference
   surface. The landmarker's points were 0.48 cm from the canonical mesh's on average.
+- ``correction`` (100, 100) float64: a ridge regression (``CORRECTION_RIDGE``) of the true
+  identity weights on the fitted ones (``fit_landmarks(correct=False)``), over the first
+  ``CORRECTION_HUMANS`` training humans at each of ``YAWS``: what the fit uses without depths.
+- ``template`` (468, 3), ``regression`` (1404, 100) float32, ``regression_offset`` (100,): the
+  learnt regression the fit ends with. ``REGRESSION_HUMANS`` dataset humans after the
+  calibration's are rendered at each of ``YAWS``; the landmarker's 468 points with their depths
+  are similarity-aligned (3-D) to their mean shape (``template``), standardised, and the true
+  weights ridge-regressed on them. The ridge is chosen by 5-fold cross-validation grouped by
+  human (never one human in training and validation) on the mean aligned vertex error.
 - ``distance`` (468,) float64: how far each canonical vertex was from the registered reference (cm).
 - ``offset`` (468, 3) float64: the calibration's mean offset of each landmark (cm).
 - ``mirror`` (9409,) int64: each reference vertex's mirror partner (the nearest vertex to its
@@ -21,9 +30,13 @@
   dataset's first 64 humans and texture seeds) in the reference UV layout, padded outside it:
   the colour of what neither the photo nor its mirror shows.
 
-Run: ``python tools/make_photo_assets.py``.
+Run: ``xvfb-run -a python tools/make_photo_assets.py [--landmarks CACHE.npz]``. With
+``--landmarks``, the training renders' landmarks (human, yaw, landmarks, truth) are read from the
+file if it exists, else found and written there, so the regressions can be learnt again without
+rendering.
 """
 
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +60,13 @@ CORRECTION_HUMANS = 200
 """Further dataset humans (after the calibration's), rendered at each of ``YAWS``, to learn the
 correction of the fitted weights from."""
 CORRECTION_RIDGE = 3.0
+REGRESSION_HUMANS = 600
+"""Dataset humans (after the calibration's; the correction's first ones among them) the regression
+is learnt from, each rendered at ``YAWS``."""
+RIDGES = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+"""The regression's ridge strengths tried (on standardised features), the best chosen by grouped
+cross-validation."""
+FOLDS = 5
 YAWS = (0.0, 20.0, -20.0)
 
 
@@ -123,29 +143,95 @@ def _render(reference, weights, index, yaw):
     return render_portrait(face, texture, yaw=yaw, size=SIZE, head=head)
 
 
-def correction(reference):
-    """The ridge regression of the true identity weights on the fitted ones (see the module's
-    notes), from ``CORRECTION_HUMANS`` dataset humans after the calibration's, each at ``YAWS``,
-    fitted with the just-written correspondence (``correct=False``)."""
-    from facecore.photo import fit_landmarks, landmark_model
+def training_landmarks(reference, cache=None):
+    """The landmarker's output on ``REGRESSION_HUMANS`` dataset humans after the calibration's, each
+    rendered at ``YAWS``: human index (n,), yaw (n,), landmarks (n, 468, 3), true weights (n, 100);
+    read from / written to ``cache`` if given."""
     from facecore.photo_landmarks import detect_faces, face_landmarks
 
-    landmark_model.cache_clear()
-    model = landmark_model()
-    every = np.random.default_rng(DATASET_SEED).standard_normal((CALIBRATION_HUMANS + CORRECTION_HUMANS, 100))
-    fitted, truth = [], []
+    keys = ("human", "yaw", "landmarks", "truth")
+    if cache is not None and Path(cache).exists():
+        with np.load(cache) as data:
+            return tuple(data[key] for key in keys)
+    every = np.random.default_rng(DATASET_SEED).standard_normal((CALIBRATION_HUMANS + REGRESSION_HUMANS, 100))
+    rows = []
     for index in range(CALIBRATION_HUMANS, len(every)):
         for yaw in YAWS:
             image = _render(reference, every[index], index, yaw)
             faces = detect_faces(image)
-            if not faces:
-                continue
-            found, _ = face_landmarks(image, faces[0])
-            fitted.append(fit_landmarks(found[:, :2], (SIZE, SIZE), model=model, correct=False)[0])
-            truth.append(every[index])
-    fitted, truth = np.array(fitted), np.array(truth)
+            if faces:
+                rows.append((index, yaw, face_landmarks(image, faces[0])[0], every[index]))
+    found = tuple(np.array(column) for column in zip(*rows))
+    if cache is not None:
+        np.savez(cache, **dict(zip(keys, found)))
+    return found
+
+
+def correction(human, landmarks, truth):
+    """The ridge regression of the true identity weights on the fitted ones (see the module's
+    notes), from the first ``CORRECTION_HUMANS`` training humans, fitted with the just-written
+    correspondence (``correct=False``)."""
+    from facecore.photo import fit_landmarks, landmark_model
+
+    landmark_model.cache_clear()
+    model = landmark_model()
+    chosen = human < CALIBRATION_HUMANS + CORRECTION_HUMANS
+    fitted = np.array(
+        [
+            fit_landmarks(found[:, :2], (SIZE, SIZE), model=model, correct=False)[0]
+            for found in landmarks[chosen]
+        ]
+    )
+    truth = truth[chosen]
     normal = fitted.T @ fitted + CORRECTION_RIDGE * np.eye(fitted.shape[1])
     return np.linalg.solve(normal, fitted.T @ truth), len(fitted)
+
+
+def _ridge(features, truth, ridge):
+    """Ridge regression with an intercept: (coefficients, offset) with truth ≈ features @ B + offset."""
+    middle, mean = features.mean(axis=0), truth.mean(axis=0)
+    centred = features - middle
+    # more features than renders: solve in the renders' space
+    dual = np.linalg.solve(centred @ centred.T + ridge * np.eye(len(centred)), truth - mean)
+    coefficients = centred.T @ dual
+    return coefficients, mean - middle @ coefficients
+
+
+def regression(reference, human, landmarks, truth):
+    """The regression of the true weights on the aligned landmarks (see the module's notes):
+    template, coefficients (on the aligned points, standardisation folded in), offset, and the
+    cross-validated ratio to the average face at each ridge."""
+    from facecore.photo import align_to, aligned_error
+
+    template = landmarks[0] - landmarks[0].mean(axis=0)
+    template /= np.linalg.norm(template)
+    for _ in range(3):  # generalised Procrustes: align all, average, again
+        template = np.mean([align_to(points, template) for points in landmarks], axis=0)
+        template -= template.mean(axis=0)
+        template /= np.linalg.norm(template)
+    features = np.array([align_to(points, template).ravel() for points in landmarks])
+    spread = features.std(axis=0)
+    standard = features / spread
+    humans = np.unique(human)
+    fold_of = dict(zip(humans, np.random.default_rng(0).permutation(len(humans)) % FOLDS))
+    fold = np.array([fold_of[h] for h in human])
+    shapes = lambda weights: reference.identity_shapes(weights)  # noqa: E731
+    true_faces = shapes(truth)
+    diagonal = np.linalg.norm(np.ptp(true_faces, axis=1), axis=1)
+    average = np.mean([aligned_error(reference.vertices, t) for t in true_faces] / diagonal)
+    scores = []
+    for ridge in RIDGES:
+        predicted = np.empty_like(truth)
+        for k in range(FOLDS):
+            train, test = fold != k, fold == k
+            coefficients, offset = _ridge(standard[train], truth[train], ridge)
+            predicted[test] = standard[test] @ coefficients + offset
+        error = np.mean([aligned_error(p, t) for p, t in zip(shapes(predicted), true_faces)] / diagonal)
+        scores.append(error / average)
+        print(f"regression ridge {ridge:g}: cross-validated ratio to the average face {error / average:.3f}")
+    ridge = RIDGES[int(np.argmin(scores))]
+    coefficients, offset = _ridge(standard, truth, ridge)
+    return template, (coefficients / spread[:, None]).astype(np.float32), offset, ridge, min(scores)
 
 
 def average_skin(reference):
@@ -159,6 +245,9 @@ def average_skin(reference):
 
 
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--landmarks", help="cache of the training renders' landmarks (.npz)")
+    arguments = parser.parse_args()
     reference = load_reference()
     triangles, barycentric, distance = correspondence(reference)
     (triangles, barycentric, offset), each = calibrated(reference, triangles, barycentric)
@@ -177,9 +266,16 @@ if __name__ == "__main__":
         skin=average_skin(reference),
     )
     np.savez_compressed(target, **arrays)  # the correspondence the correction is learnt through
-    arrays["correction"], renders = correction(reference)
-    np.savez_compressed(target, **arrays)
+    human, _, landmarks, truth = training_landmarks(reference, arguments.landmarks)
+    arrays["correction"], renders = correction(human, landmarks, truth)
     print(f"correction learnt from {renders} renders")
+    template, coefficients, intercept, ridge, score = regression(reference, human, landmarks, truth)
+    arrays.update(template=template, regression=coefficients, regression_offset=intercept)
+    np.savez_compressed(target, **arrays)
+    print(
+        f"regression learnt from {len(human)} renders of {len(np.unique(human))} humans, ridge {ridge:g} "
+        f"(cross-validated ratio {score:.3f})"
+    )
     print(
         f"wrote {target} ({target.stat().st_size / 1e3:.0f} kB); canonical vertices from the registered "
         f"reference: median {np.median(distance):.3f} cm, max {distance.max():.3f} cm; the landmarker's mean "
