@@ -165,7 +165,7 @@ def test_huge_image_is_downscaled(astronaut, reference):
     _check_made(made, reference)
 
 
-def test_cli_writes_a_human_that_blends(astronaut, tmp_path, capsys):
+def test_cli_writes_a_human_that_blends(astronaut, model_file, tmp_path, capsys):
     from PIL import Image
 
     from embody.cli import main
@@ -179,7 +179,8 @@ def test_cli_writes_a_human_that_blends(astronaut, tmp_path, capsys):
     assert facecore.reference.is_reference_topology(face.vertices, face.faces)
     assert face.texture is not None and face.texture.shape[:2] == (1024, 1024)
     blended = tmp_path / "x.obj"
-    assert main(["blend", "--human", str(out), "--demo", "-t", "0.5", "-o", str(blended)]) == 0
+    blend = ["blend", "--human", str(out), "--demo", "-t", "0.5", "--model", str(model_file)]
+    assert main([*blend, "-o", str(blended)]) == 0
     assert blended.exists()
 
 
