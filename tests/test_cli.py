@@ -31,6 +31,7 @@ def test_console_script_is_installed():
     assert shutil.which("embody") is not None
 
 
+@pytest.mark.slow
 def test_blend_demo_writes_the_same_face_as_the_api(model, model_file, demo, tmp_path):
     result = run("blend", "--demo", "-t", 0.5, "--model", model_file, "-o", tmp_path / "out.obj")
     assert result.returncode == 0, result.stderr
@@ -283,6 +284,7 @@ def test_save_png_turns_a_failed_write_into_an_output_error(tmp_path):
     assert save_png(np.zeros((4, 4, 3), np.uint8), tmp_path / "other.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_blend_onto_an_own_mesh_writes_what_the_readme_says(model_file, tmp_path):
     """README, "Own-mesh results": the artist's vertices in number and order, their triangles,
     their own units; vertex colours kept as vertex colours and baked into the PNG."""

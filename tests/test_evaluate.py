@@ -178,6 +178,7 @@ def test_report_reads_back(sweep, tmp_path):
     assert not list((tmp_path / "report").glob(".*.part"))
 
 
+@pytest.mark.slow
 def test_evaluate_command_writes_a_report(model_file, demo, tmp_path):
     facecore.save_obj(demo[1], tmp_path / "cartoon.obj")
     report = tmp_path / "report"

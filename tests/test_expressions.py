@@ -99,6 +99,7 @@ def test_shapes_are_shaped_to_the_face_and_leave_the_rest_still(transfer, cartoo
     assert np.linalg.norm(expressions.deltas[names.index("jawOpen")], axis=1).max() > 2.0  # cm
 
 
+@pytest.mark.slow
 def test_an_own_mesh_gets_the_shapes_on_its_own_vertices(model, held_out, own_cartoon):
     face, registration, _ = own_cartoon
     blend = facecore.IdentityBlend(model, held_out, registration)
@@ -218,6 +219,7 @@ def test_export_glb_writes_an_animatable_character(cartoon_blend, tmp_path):
         facecore.export_glb(cartoon_blend, 0.5, tmp_path / "character.obj")
 
 
+@pytest.mark.slow
 def test_export_glb_on_an_own_mesh(model, held_out, own_cartoon, tmp_path):
     face, registration, _ = own_cartoon
     blend = facecore.IdentityBlend(model, held_out, registration)
@@ -225,6 +227,7 @@ def test_export_glb_on_an_own_mesh(model, held_out, own_cartoon, tmp_path):
     check_glb(path, len(face.vertices))
 
 
+@pytest.mark.slow
 def test_cli_blend_and_crowd_write_glb(model_file, tmp_path):
     result = run("blend", "--demo", "-t", 0.5, "--model", model_file, "-o", tmp_path / "out.glb")
     assert result.returncode == 0, result.stderr

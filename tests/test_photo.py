@@ -77,6 +77,7 @@ def test_rendered_held_out_human_fits(reference):
     assert 12 < made.camera.yaw_pitch_roll[0] < 28
 
 
+@pytest.mark.slow
 def test_learnt_regression_ends_the_fit(reference):
     """The fit's weights are the learnt regression of the landmarks with their depths, which sees
     only their shape (not the pose), and on renders of held-out humans it beats the 2-D path (the

@@ -435,6 +435,7 @@ def test_dropping_a_mesh_on_the_human_view_opens_it_and_it_becomes_recent(
     assert window.recent_menu.actions()[0].text().startswith("seven.obj")
 
 
+@pytest.mark.slow
 def test_an_own_topology_face_registers_in_the_background_and_poses(window, qtbot):
     """The panel on the goblin's own mesh: the pose set before it loads waits for its expressions
     (the reference topology's are never laid on it), then poses it by its own transferred delta."""
@@ -600,6 +601,7 @@ def test_open_human_from_photo_makes_the_human_and_a_bad_photo_keeps_it(window, 
     assert np.array_equal(np.array(window.human_view.points), made)
 
 
+@pytest.mark.slow
 def test_the_bare_toolkit_window_draws_the_shown_meshes_without_the_core(window, tmp_path):
     """The opening benchmark's floor: the window's three meshes, written as the bench writes them,
     open in a fresh process through Qt and VTK alone, and none of the library is imported."""
