@@ -245,14 +245,17 @@ PINNED_COLUMNS = ("geometry_distance", "texture_delta_e", "recognition_mean", "n
 
 @pytest.mark.slow
 def test_a_small_evaluation_gives_the_pinned_numbers(model_file, tmp_path):
-    """The evaluation is seeded, so a run gives the numbers pinned in tests/data; and when a change
+    """The evaluation is seeded, so a run gives the numbers pinned in tests/data (one style, the
+    demo goblin mesh, registered: so registration is pinned too); and when a change
     to the pipeline moves them, this fails, as a reminder that the docs' numbers (docs/results.md,
     made by the commands shown there) must be made again. After such a change, pin the new
     numbers with ``EMBODY_PIN=1 pytest tests/test_evaluate.py -k pinned``."""
+    from facecore.demo import demo_mesh_path
+
     report = tmp_path / "report"
     result = run(
         "evaluate", "--humans", 4, "--texture-humans", 1, "-t", 1, 0.8, 0.5, 0.2, 0,
-        "--questionnaires", 20, "--model", model_file, "-o", report,
+        "--questionnaires", 20, "--artistic", demo_mesh_path("goblin"), "--model", model_file, "-o", report,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     with (report / "evaluation.csv").open() as stream:
