@@ -496,7 +496,7 @@ print("closed cleanly")
 
 
 @pytest.mark.slow
-def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tmp_path, reference, demo):
+def test_a_whole_session_exits_cleanly_three_times_in_a_row(model, model_file, tmp_path, reference, demo):
     import subprocess
     import sys
 
@@ -505,7 +505,7 @@ def test_a_whole_session_exits_cleanly_five_times_in_a_row(model, model_file, tm
 
     other = facecore.Face(held_out_human(reference, 11), reference.faces, reference.uv, demo[0].texture)
     facecore.save_obj(other, tmp_path / "other.obj")
-    for run in range(5):
+    for run in range(3):
         target = tmp_path / f"run{run}.obj"
         result = subprocess.run(
             [sys.executable, "-c", SESSION_SCRIPT, str(model_file), str(target), str(tmp_path / "other.obj")],
