@@ -416,25 +416,26 @@ def fit_landmarks(
         points = posed[0] + posed[1] @ coefficients
         coefficients = _solve_identity(camera, posed, points, image_points, noise_cm)
         points = posed[0] + posed[1] @ coefficients
-    candidates = [coefficients]
     if correct and model.correction is not None:
-        candidates = [coefficients @ model.correction]
-    if correct and model.regression is not None and landmarks.shape[1] >= model.template.shape[1]:
-        candidates.insert(0, model.regressed(landmarks))
+        coefficients = coefficients @ model.correction
     posed = model.at_yaw(camera.yaw_pitch_roll[0])
-    ends = []
-    for weights in candidates:
+
+    def ended(weights):
         points = posed[0] + posed[1] @ weights
         moved = _refine_pose(camera, points, image_points, prior)
         residual = float(np.sqrt(np.mean(np.sum((moved.project(points) - image_points) ** 2, axis=1))))
-        ends.append((weights, moved, residual))
-    # The regression only knows faces like its training renders' (no expression): where it lands
-    # far off the landmarks or far out in the prior (a smile), the fit's own weights are kept.
-    if len(ends) == 2 and (
-        np.linalg.norm(ends[0][0]) > REGRESSION_NORM or ends[0][2] > REGRESSION_RESIDUAL * ends[1][2]
-    ):
-        return ends[1]
-    return ends[0]
+        return weights, moved, residual
+
+    fitted = ended(coefficients)
+    if correct and model.regression is not None and landmarks.shape[1] >= model.template.shape[1]:
+        # The regression only knows faces like its training renders' (no expression): where it
+        # lands far out in the prior (a smile) or far off the landmarks, the fit's weights are kept.
+        regressed = model.regressed(landmarks)
+        if np.linalg.norm(regressed) <= REGRESSION_NORM:
+            end = ended(regressed)
+            if end[2] <= REGRESSION_RESIDUAL * fitted[2]:
+                return end
+    return fitted
 
 
 def aligned_error(fitted: np.ndarray, truth: np.ndarray) -> float:
