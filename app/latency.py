@@ -98,12 +98,12 @@ def _seconds_printed(command: list[str], marker: str) -> float:
     return float(line.split()[1])
 
 
-def _summary(times: list[float], runs: int) -> dict[str, float]:
+def _summary(times: list[float]) -> dict[str, float]:
     return {
         "median_s": float(np.median(times)),
         "p90_s": float(np.percentile(times, 90)),
         "max_s": float(np.max(times)),
-        "runs": runs,
+        "runs": len(times),
         "seconds": times,
     }
 
@@ -122,9 +122,9 @@ def open_seconds(model_path: str | None = None, runs: int = 5, floor_faces=None)
         times.append(_seconds_printed(command, OPENED))
         if floor_faces is not None:
             floor.append(_seconds_printed(bare, BARE_OPENED))
-    report = {"embody": _summary(times, runs)}
+    report = {"embody": _summary(times)}
     if floor:
-        report["toolkit_floor"] = _summary(floor, runs)
+        report["toolkit_floor"] = _summary(floor)
     return report
 
 
@@ -156,30 +156,32 @@ def window_benchmark(model_path: str | None = None, rounds: int = 3, own_mesh: s
     window = EmbodyWindow(model, human, artistic, 0.5)
     window.resize(1500, 680)
     window.show()
-    folder = tempfile.TemporaryDirectory(prefix="embody-bench-")
-    floor_faces = Path(folder.name) / "faces.npz"
-    try:
-        app.processEvents()
-        write_floor_faces(window, floor_faces)
-        report["display"]["result_viewport_px"] = [window.result_view.width(), window.result_view.height()]
-        report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
-        report["rounds"] = [drag_latency(window) for _ in range(rounds)]
-        report["expression_rounds"] = expression_latency(window, rounds)
-        if own_mesh:
-            path = str(facecore.demo.demo_mesh_path(own_mesh))
-            window.open_face("artistic", path)
-            while window.busy:
-                app.processEvents()
-                time.sleep(0.01)
-            report["own_mesh"] = {
-                "name": own_mesh,
-                "vertices": len(window.result_view.points),
-                "rounds": [drag_latency(window) for _ in range(rounds)],
-                "expression_rounds": expression_latency(window, rounds),
-            }
-    finally:
-        window.close()
-    with folder:
+    with tempfile.TemporaryDirectory(prefix="embody-bench-") as folder:
+        floor_faces = Path(folder) / "faces.npz"
+        try:
+            app.processEvents()
+            write_floor_faces(window, floor_faces)
+            report["display"]["result_viewport_px"] = [
+                window.result_view.width(),
+                window.result_view.height(),
+            ]
+            report["display"]["texture_px"] = list(window.result_view.texture_buffer.shape[:2])
+            report["rounds"] = [drag_latency(window) for _ in range(rounds)]
+            report["expression_rounds"] = expression_latency(window, rounds)
+            if own_mesh:
+                path = str(facecore.demo.demo_mesh_path(own_mesh))
+                window.open_face("artistic", path)
+                while window.busy:
+                    app.processEvents()
+                    time.sleep(0.01)
+                report["own_mesh"] = {
+                    "name": own_mesh,
+                    "vertices": len(window.result_view.points),
+                    "rounds": [drag_latency(window) for _ in range(rounds)],
+                    "expression_rounds": expression_latency(window, rounds),
+                }
+        finally:
+            window.close()
         report["open"] = open_seconds(model_path, floor_faces=floor_faces)
     return report
 
