@@ -6,11 +6,12 @@ lugaru_rabbit, gsimone_suzanne, panda3d_panda_classic). The demo cartoon and ali
 other four heads (frankie, lugaru_wolf, kivy_suzanne, panda3d_panda) are held out. Each variant is judged at equal geometric style retention by the evaluation's proportion
 observer and, with the evaluate extra installed, by the face-recognition network (the same
 three-alternative trials), beside the baselines, and, with the network, also at equal network
-distance from the artistic face (the distance between the two renders' descriptors). The imprint's rows all have the shipped gain
-(``IMPRINT_GAIN``) and differ in the humanising share h(t); the shipped one is marked.
-The variants are the last ones measured (docs/method.md records earlier ones and their tables).
+distance from the artistic face (the distance between the two renders' descriptors). The imprint's rows all have the shipped humanising share
+and differ in the inner-face gain (``IMPRINT_GAIN``), constant or growing as t falls; the shipped
+one is marked. The variants are the last ones measured (docs/method.md records earlier ones, such
+as the humanising shares, and their tables; git log -- tools/tune_imprint.py has their code).
 
-    python tools/tune_imprint.py            # about 17 minutes on 2 cores with the network
+    python tools/tune_imprint.py            # about 15 minutes on 2 cores with the network
 """
 
 from __future__ import annotations
@@ -52,45 +53,49 @@ def styles(model) -> dict:
     return looks
 
 
-def with_humanise_share(share: float, at_zero: float | None = None, power: float = 1.0):
-    """The imprint with another humanising share h(t) = share + (at_zero − share) · (1 − t)^power
-    (constant if ``at_zero`` is None)."""
-    at_zero = share if at_zero is None else at_zero
-    names = ("HUMANISE_SHARE", "HUMANISE_SHARE_AT_ZERO", "HUMANISE_POWER")
+def with_gain(gain: float, ramp: tuple[float, float] | None = None):
+    """The imprint (shipped humanising share) with another inner-face gain: g = 1 + gain · w, w the
+    shipped closeness to the inner-face landmarks. With ``ramp`` = (start, full) the gain itself
+    grows as t falls, g(t) = 1 + gain · w · r(t), r rising linearly from 0 at t = start to 1 at
+    t = full: uniform (transfer-like) small changes, the inner face first after them. a stays
+    non-increasing in t, since r is."""
 
     def blend(model, human, artistic):
-        saved = [getattr(imprinting, name) for name in names]
-        for name, value in zip(names, (share, at_zero, power)):
-            setattr(imprinting, name, value)
+        saved = imprinting.imprint_gains
+        imprinting.imprint_gains = lambda reference, average: saved(reference, average, gain)
         try:
-            return IdentityBlend(model, human, artistic).vertices_at
+            made = IdentityBlend(model, human, artistic)
         finally:
-            for name, value in zip(names, saved):
-                setattr(imprinting, name, value)
+            imprinting.imprint_gains = saved
+        if ramp is not None:
+            made._imprint = RampedImprint(made._imprint, *ramp)
+        return made.vertices_at
 
     return blend
 
 
-def share_label(share: float, at_zero: float | None = None, power: float = 1.0) -> str:
-    """``imprint, humanising share …`` for the tables, marked where it is the shipped setting."""
-    at_zero = share if at_zero is None else at_zero
-    words = {1.0: "", 2.0: "²", 3.0: "³"}
-    text = (
-        f"{share:g}"
-        if at_zero == share
-        else f"{share:g} + {at_zero - share:g} (1 − t){words.get(power, f'^{power:g}')}"
-    )
-    shipped = (share, at_zero) == (imprinting.HUMANISE_SHARE, imprinting.HUMANISE_SHARE_AT_ZERO) and (
-        share == at_zero or power == imprinting.HUMANISE_POWER
-    )
-    return f"imprint, humanising share {text}" + (" (shipped)" if shipped else "")
+class RampedImprint:
+    """An ``Imprint`` whose gains grow as t falls (``with_gain``'s ramp)."""
+
+    def __init__(self, imprint, start: float, full: float):
+        self.imprint, self.start, self.full = imprint, start, full
+        self.style = imprint.style
+        self.extra = self.style.gains - 1.0
+
+    def gradients(self, t: float, out: np.ndarray) -> np.ndarray:
+        rise = float(np.clip((self.start - t) / (self.start - self.full), 0.0, 1.0))
+        self.style.gains = 1.0 + rise * self.extra
+        return self.imprint.gradients(t, out)
 
 
 def variants() -> dict:
-    table = {}
-    for setting in ((0.5,), (0.0,), (0.0, 0.5, 1.0), (0.0, 1.0, 1.0)):
-        table[share_label(*setting)] = with_humanise_share(*setting)
-    return table
+    shipped = imprinting.IMPRINT_GAIN
+    return {
+        f"imprint, gain {shipped:g} (shipped)": with_gain(shipped),
+        **{f"imprint, gain {gain:g}": with_gain(gain) for gain in (6.0, 4.0, 3.0, 2.0, 1.0)},
+        "imprint, gain 0 (uniform)": with_gain(0.0),
+        f"imprint, gain {shipped:g} ramped in from t = 0.9 to 0.6": with_gain(shipped, (0.9, 0.6)),
+    }
 
 
 def network_observer(reference):
