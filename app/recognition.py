@@ -60,6 +60,13 @@ FIVE_POINT_LANDMARKS = (45, 42, 36, 39, 33)
 """The iBUG-68 landmark each of the 5-point predictor's points marks, in its order: one eye's
 outer and inner corner, the other eye's inner and outer one, the base of the nose."""
 EYES = (range(36, 42), range(42, 48))
+STEADY_SHIFTS = (-1.5, 0.0, 1.5)
+"""With ``steady``: the rectangle's shifts in pixels, each way, that the predictor is run from."""
+STEADY_SIZES = (0.97, 1.0, 1.03)
+"""With ``steady``: the rectangle's sizes, as fractions of the calibrated one."""
+SUBPIXEL = 1024
+"""dlib's Python API takes integer points only: the chip's geometry is found from points scaled
+by this, then scaled back, to keep the mean points' fractions."""
 
 
 def _model_folder() -> Path:
@@ -104,6 +111,14 @@ class NetworkObserver:
         The topology of the faces it is shown (default: the shipped reference).
     image_size : int
         Side of the square render.
+    steady : bool
+        Run the predictor from 27 rectangles around the calibrated one (``STEADY_SHIFTS`` ×
+        ``STEADY_SHIFTS`` × ``STEADY_SIZES``) and cut the chip at the mean of their points, to
+        sub-pixel precision. One predictor run is a regression-tree cascade, piecewise constant
+        in the image: changes of 1e-4 cm move its points by a pixel and the descriptor by 0.03
+        (median; up to 0.05), about half the smallest level of network distance the evaluation
+        reports. Steadied, 0.012 (up to 0.016), for 10 ms more a face. Off by default: the
+        shipped results (docs/results.md) were measured without it.
 
     Attributes
     ----------
@@ -121,7 +136,9 @@ class NetworkObserver:
         dlib or ``face_recognition_models`` is not installed.
     """
 
-    def __init__(self, reference: facecore.Reference | None = None, image_size: int = IMAGE_SIZE):
+    def __init__(
+        self, reference: facecore.Reference | None = None, image_size: int = IMAGE_SIZE, steady: bool = False
+    ):
         import pyvista as pv
 
         dlib = _dlib()
@@ -131,6 +148,7 @@ class NetworkObserver:
         self._network = dlib.face_recognition_model_v1(str(folder / RECOGNITION_MODEL))
         self.reference = reference if reference is not None else facecore.load_reference()
         self.image_size = int(image_size)
+        self.steady = bool(steady)
         self.timings = {"render": 0.0, "descriptor": 0.0, "faces": 0}
         self.fit: list[float] = []
         ref = self.reference
@@ -292,14 +310,13 @@ class NetworkObserver:
                 f"the face's eyes are {box[2] - box[0]:.1f} pixels apart in the network "
                 "observer's render: too small to see"
             )
-        rectangle = dlib.rectangle(*(round(v) for v in box))
-        shape = self._predictor(image, rectangle)
-        points = np.array([[shape.part(i).x, shape.part(i).y] for i in range(shape.num_parts)], np.float64)
+        rectangles = self._rectangles(box) if self.steady else [box]
+        points = np.mean([self._predicted(image, rectangle) for rectangle in rectangles], axis=0)
         if not (np.all(points >= 0) and np.all(points <= size - 1)):
             raise ObserverError(
                 "the shape predictor put the eyes or nose outside the network observer's render"
             )
-        chip = np.asarray(dlib.get_face_chip(image, shape, size=CHIP_SIZE, padding=CHIP_PADDING))
+        chip = self._chip(image, box, points)
         descriptor = np.array(self._network.compute_face_descriptor(chip), np.float64)
         interocular = np.linalg.norm(np.subtract(*[landmarks[list(eye)].mean(axis=0) for eye in EYES]))
         fit = float(
@@ -313,6 +330,39 @@ class NetworkObserver:
             "fit": fit,
             "descriptor": descriptor,
         }
+
+    @staticmethod
+    def _rectangles(box: np.ndarray) -> list[np.ndarray]:
+        centre, half = (box[:2] + box[2:]) / 2, (box[2:] - box[:2]) / 2
+        return [
+            np.r_[centre + (dx, dy) - size * half, centre + (dx, dy) + size * half]
+            for dx in STEADY_SHIFTS
+            for dy in STEADY_SHIFTS
+            for size in STEADY_SIZES
+        ]
+
+    def _predicted(self, image: np.ndarray, box: np.ndarray) -> np.ndarray:
+        shape = self._predictor(image, self._dlib.rectangle(*(round(v) for v in box)))
+        return np.array([[shape.part(i).x, shape.part(i).y] for i in range(shape.num_parts)], np.float64)
+
+    def _chip(self, image: np.ndarray, box: np.ndarray, points: np.ndarray) -> np.ndarray:
+        dlib = self._dlib
+        if not self.steady:  # integer points: dlib's own chip, as the shipped results were made
+            shape = dlib.full_object_detection(
+                dlib.rectangle(*(round(v) for v in box)), [dlib.point(round(x), round(y)) for x, y in points]
+            )
+            return np.asarray(dlib.get_face_chip(image, shape, size=CHIP_SIZE, padding=CHIP_PADDING))
+        scaled = dlib.full_object_detection(
+            dlib.rectangle(*(round(v * SUBPIXEL) for v in box)),
+            [dlib.point(round(x * SUBPIXEL), round(y * SUBPIXEL)) for x, y in points],
+        )
+        details = dlib.get_face_chip_details(scaled, size=CHIP_SIZE, padding=CHIP_PADDING)
+        corners = details.rect
+        rectangle = dlib.drectangle(
+            *(v / SUBPIXEL for v in (corners.left(), corners.top(), corners.right(), corners.bottom()))
+        )
+        chip = dlib.chip_details(rectangle, dlib.chip_dims(CHIP_SIZE, CHIP_SIZE), details.angle)
+        return np.asarray(dlib.extract_image_chip(image, chip))
 
     def descriptor(self, vertices: np.ndarray, texture: np.ndarray | None = None) -> np.ndarray:
         """The 128-d descriptor (128,) float64 of one face (grey, or with its texture)."""

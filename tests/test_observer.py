@@ -90,6 +90,30 @@ def test_a_human_moved_and_scaled_is_nearest_itself(network, human_vertices, hum
     assert np.diag(distances).max() < 0.15 and others.min() > 0.3
 
 
+@pytest.mark.slow
+@needs_network
+def test_the_steadied_predictor_shrinks_the_jitter_of_an_imperceptible_change(network, reference, demo):
+    from embody.recognition import NetworkObserver
+
+    rng = np.random.default_rng(0)
+    faces = [demo[1].vertices, held_out_human(reference, 0)]
+    # 1e-4 cm: no shape change the network should see, yet the predictor's points jump a pixel.
+    nudged = [face + 1e-4 * rng.standard_normal(face.shape) for face in faces for _ in range(3)]
+    originals = [face for face in faces for _ in range(3)]
+    with NetworkObserver(reference, steady=True) as steady:
+        jitter = {
+            name: np.linalg.norm(seer.descriptors(np.stack(nudged)) - seer.descriptors(np.stack(originals)), axis=1)
+            for name, seer in (("single", network), ("steady", steady))
+        }
+        again = steady.descriptors(np.stack(faces[:1] * 2))
+        assert np.array_equal(again[0], again[1])
+        moved = np.linalg.norm(steady.descriptor(faces[1]) - network.descriptor(faces[1]))
+    print("jitter:", {name: np.round(j, 4) for name, j in jitter.items()})
+    assert jitter["single"].mean() > 0.02
+    assert jitter["steady"].mean() < 0.5 * jitter["single"].mean() and jitter["steady"].max() < 0.025
+    assert moved < 0.1  # the same face, seen the same way: only the alignment's jitter differs
+
+
 @needs_network
 def test_the_five_points_land_on_the_eyes_and_nose(network, reference, demo, styles):
     from embody.recognition import CHIP_SIZE

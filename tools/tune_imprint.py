@@ -98,22 +98,31 @@ def variants() -> dict:
     }
 
 
-def network_observer(reference):
+def network_observer(reference, steady: bool):
     try:
         from embody.recognition import NetworkObserver
 
-        return NetworkObserver(reference)
+        return NetworkObserver(reference, steady=steady)
     except ImportError:
         return None
 
 
 def main() -> None:
+    import argparse
+
     from facecore.observer import network_recognition_rates
 
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--steady-network",
+        action="store_true",
+        help="the network observer's predictor run from 27 rectangles (NetworkObserver(steady=True))",
+    )
+    arguments = parser.parse_args()
     model = facecore.load_model()
     reference = model.reference
     observer = evaluate.ProportionObserver.of_population(reference)
-    network = network_observer(reference)
+    network = network_observer(reference, arguments.steady_network)
     humans = [held_out_human(reference, index) for index in TUNING_HUMANS]
     human_features = evaluate.proportions(np.stack([h[reference.landmarks] for h in humans]))
     human_descriptors = network.descriptors(np.stack(humans)) if network else None
