@@ -21,10 +21,10 @@ Where the landmarker puts a point depends on the pose, so the correspondence is 
 at 0° and ±20° yaw, and each identity solve uses it interpolated at the current fitted yaw
 (:meth:`LandmarkModel.at_yaw`). The landmarker's errors lean towards its own mean face, so the
 weights the fit ends with are not its own: they are a linear regression learnt on renders of
-dataset humans from the landmarker's whole output, its 468 points with their depths, similarity-
-aligned to their mean shape (:meth:`LandmarkModel.regressed`), unless they are implausible
+dataset humans from the landmarker's inner activations on its crop (``photo_landmarks.face_mesh``;
+they keep shape its landmarks lose, :meth:`LandmarkModel.regressed`), unless they are implausible
 (``REGRESSION_NORM``, ``REGRESSION_RESIDUAL``: a smile); the pose is refined for that face.
-Without the depths (2-D points given), the fitted weights are mapped by a learnt linear
+Without those features (landmarks alone given), the fitted weights are mapped by a learnt linear
 correction instead (``LandmarkModel.correction``).
 """
 
@@ -43,7 +43,7 @@ from .photo_landmarks import (
     MIN_PRESENCE,
     PhotoError,
     detect_faces,
-    face_landmarks,
+    face_mesh,
     read_image,
 )
 from .reference import FACE_VERTEX_COUNT, Reference, asset_path, load_reference
@@ -58,10 +58,14 @@ lens: 50 mm on a 35 mm camera's long side), and the log-spread allowed about it.
 FOCAL_SPREAD = 0.7
 ITERATIONS = 4
 REGRESSION_NORM = 12.0
-"""Largest norm of the learnt regression's weights that is believed (the 1,800 training renders'
-are at most 8.1; 100 N(0, 1) weights have a norm of about 10)."""
-REGRESSION_RESIDUAL = 1.5
-"""Largest ratio of the regression's reprojection residual to the corrected fit's that is believed."""
+"""Largest norm of the learnt regression's weights that is believed (on the 1,800 training renders
+they are at most 10.3, 13.4 out of fold, and 2 in 1,800 exceed this; 100 N(0, 1) weights have a
+norm of about 10). Both real photos of docs/photo.md are far beyond it (85–89)."""
+REGRESSION_RESIDUAL = 2.5
+"""Largest ratio of the regression's reprojection residual to the corrected fit's that is believed.
+A right face sits farther from the landmarks than the fit does, as they lean towards the
+landmarker's mean face: on the training renders, out of fold, the ratio's median is 1.27 and 99 %
+are under 2.4."""
 POSE_STEPS = 3
 FLIP = np.diag([1.0, -1.0, -1.0])
 """Canonical frame (Y up, face looking along +Z) to camera frame (x right, y down, looking along +z)."""
@@ -133,6 +137,8 @@ class PhotoFace:
         The photo as worked at (downscaled when it was larger than ``photo_landmarks.MAX_SIDE``).
     residual : float
         RMS reprojection error of the landmarks, as a fraction of the eye-to-mouth distance.
+    features : (3456,) float32
+        The landmarker's inner features on its crop (``photo_landmarks.face_mesh``).
     messages : tuple of str
         What the user should know ("3 faces found; took the largest", a downscale).
     timings : dict of str to float
@@ -146,6 +152,7 @@ class PhotoFace:
     box: np.ndarray
     image: np.ndarray
     residual: float
+    features: np.ndarray
     messages: tuple[str, ...] = ()
     timings: dict = field(default_factory=dict)
 
@@ -175,13 +182,10 @@ class LandmarkModel:
         The learnt linear map from the fitted identity weights to the true ones (row vector on the
         left): the landmarker's errors are not independent noise but lean towards its own mean
         face, and this undoes the part of that a linear map can.
-    template : (468, d) float64
-        The landmarker's mean output (d = 3: x, y and depth), centred and of unit norm, that each
-        landmark set is similarity-aligned to before the regression.
-    regression : (468 · d, 100) float64
+    regression : (3456, 100) float64
     regression_offset : (100,) float64
-        The learnt ridge regression of the true identity weights on the aligned landmarks
-        (flattened, row vector on the left), see :meth:`regressed`.
+        The learnt ridge regression of the true identity weights on the landmarker's inner
+        features (row vector on the left), see :meth:`regressed`.
     """
 
     mean: np.ndarray
@@ -194,20 +198,14 @@ class LandmarkModel:
     yaw_mean: np.ndarray | None = None
     yaw_basis: np.ndarray | None = None
     correction: np.ndarray | None = None
-    template: np.ndarray | None = None
     regression: np.ndarray | None = None
     regression_offset: np.ndarray | None = None
 
-    def aligned(self, landmarks: np.ndarray) -> np.ndarray:
-        """Landmarks (468, ≥ d) as the regression sees them (468, d): centred, scaled to unit norm
-        and rotated onto ``template`` (the rotation that best aligns them, no reflection)."""
-        return align_to(landmarks[:, : self.template.shape[1]], self.template)
-
-    def regressed(self, landmarks: np.ndarray) -> np.ndarray:
-        """The identity weights (100,) the learnt regression gives for the landmarker's output
-        (468, 3): image x, y and depth, pixels. Nothing of the pose is left in the aligned points
-        but what the landmarker's own errors keep of it."""
-        return self.aligned(landmarks).ravel() @ self.regression + self.regression_offset
+    def regressed(self, features: np.ndarray) -> np.ndarray:
+        """The identity weights (100,) the learnt regression gives for the landmarker's inner
+        features (3456,) on its crop (``photo_landmarks.face_mesh``). The crop is levelled and
+        scaled to the face by the landmarks, so they see the face at one size and roll."""
+        return np.asarray(features, np.float64) @ self.regression + self.regression_offset
 
     def at_yaw(self, yaw: float) -> tuple[np.ndarray, np.ndarray]:
         """The landmarks' mean (468, 3) and basis (468, 3, 100) where the landmarker puts them on
@@ -242,7 +240,7 @@ def landmark_model() -> LandmarkModel:
         correction = data.get("correction")
         regression = [
             np.asarray(data[key], np.float64) if key in data else None
-            for key in ("template", "regression", "regression_offset")
+            for key in ("regression", "regression_offset")
         ]
     modes = reference.identity_modes[:, :FACE_VERTEX_COUNT]
 
@@ -263,17 +261,6 @@ def landmark_model() -> LandmarkModel:
     return LandmarkModel(
         mean, basis, triangles, barycentric, mirror, skin, yaws, yaw_mean, yaw_basis, correction, *regression
     )
-
-
-def align_to(points: np.ndarray, template: np.ndarray) -> np.ndarray:
-    """Points (n, d) centred, scaled to unit Frobenius norm and rotated (Kabsch, no reflection) onto
-    ``template`` (n, d), itself centred and of unit norm."""
-    centred = points - points.mean(axis=0)
-    centred = centred / np.linalg.norm(centred)
-    u, _, vt = np.linalg.svd(centred.T @ template)
-    sign = np.ones(len(vt))
-    sign[-1] = np.sign(np.linalg.det(u @ vt))
-    return centred @ (u * sign) @ vt
 
 
 def _initial_camera(points: np.ndarray, image_points: np.ndarray, focal: float, centre: np.ndarray) -> Camera:
@@ -367,6 +354,7 @@ def fit_landmarks(
     image_points: np.ndarray,
     image_size: tuple[int, int],
     *,
+    features: np.ndarray | None = None,
     model: LandmarkModel | None = None,
     noise_cm: float = NOISE_CM,
     iterations: int = ITERATIONS,
@@ -377,9 +365,12 @@ def fit_landmarks(
     Parameters
     ----------
     image_points : (468, 2) or (468, 3) float64
-        MediaPipe face-mesh landmarks, image pixels, with the landmarker's depths as a third
-        column if known (then the weights come from the model's learnt ``regression``).
+        MediaPipe face-mesh landmarks, image pixels (a third column, the landmarker's depths, is
+        not used).
     image_size : (width, height)
+    features : (3456,) float32, optional
+        The landmarker's inner features on its crop (``photo_landmarks.face_mesh``); then the
+        weights come from the model's learnt ``regression``.
     model : LandmarkModel, optional
         The shipped correspondence by default.
     noise_cm : float
@@ -387,9 +378,9 @@ def fit_landmarks(
     iterations : int
         Alternations of the identity solve and the pose update.
     correct : bool
-        End with the learnt weights: the model's ``regression`` of the landmarks (with depths),
-        unless its weights' norm exceeds ``REGRESSION_NORM`` or it lands ``REGRESSION_RESIDUAL``
-        times farther from the landmarks than the alternative; else (and without depths) the
+        End with the learnt weights: the model's ``regression`` of the ``features``, unless its
+        weights' norm exceeds ``REGRESSION_NORM`` or it lands ``REGRESSION_RESIDUAL`` times
+        farther from the landmarks than the alternative; else (and without features) the
         model's ``correction`` of the fitted weights. The pose is refined once more for them.
 
     Returns
@@ -400,8 +391,7 @@ def fit_landmarks(
         RMS reprojection error, pixels.
     """
     model = model if model is not None else landmark_model()
-    landmarks = np.asarray(image_points, np.float64)
-    image_points = landmarks[:, :2]
+    image_points = np.asarray(image_points, np.float64)[:, :2]
     centre = np.asarray(image_size, np.float64) / 2
     focal = FOCAL_PRIOR * max(image_size)
     # One log-unit of focal length costs as much as 1 / SPREAD pixels at every landmark, so the
@@ -427,10 +417,10 @@ def fit_landmarks(
         return weights, moved, residual
 
     fitted = ended(coefficients)
-    if correct and model.regression is not None and landmarks.shape[1] >= model.template.shape[1]:
-        # The regression only knows faces like its training renders' (no expression): where it
-        # lands far out in the prior (a smile) or far off the landmarks, the fit's weights are kept.
-        regressed = model.regressed(landmarks)
+    if correct and model.regression is not None and features is not None:
+        # The regression only knows faces like its training renders' (no expression, one light):
+        # where it lands far out in the prior or far off the landmarks, the fit's weights are kept.
+        regressed = model.regressed(features)
         if np.linalg.norm(regressed) <= REGRESSION_NORM:
             end = ended(regressed)
             if end[2] <= REGRESSION_RESIDUAL * fitted[2]:
@@ -516,12 +506,12 @@ def _face_from_photo(image, model, name) -> PhotoFace:
     read = time.perf_counter()
     chosen, more = _choose(detect_faces(pixels), image_scale, label)
     messages = more + messages
-    landmarks, presence = face_landmarks(pixels, chosen)
+    landmarks, presence, features = face_mesh(pixels, chosen)
     if presence < MIN_PRESENCE:
         raise PhotoError(f"no face found in the photo (the landmarker's confidence is {presence:.2f})", label)
     found = time.perf_counter()
     shape = (pixels.shape[1], pixels.shape[0])
-    coefficients, camera, residual = fit_landmarks(landmarks, shape)
+    coefficients, camera, residual = fit_landmarks(landmarks, shape, features=features)
     vertices = reference.identity_shapes(coefficients[None])[0]
     fitted = time.perf_counter()
     texture = photo_texture(pixels, vertices, camera, landmark_model())
@@ -540,6 +530,7 @@ def _face_from_photo(image, model, name) -> PhotoFace:
         chosen.box,
         pixels,
         residual / max(scale, 1e-9),
+        features,
         tuple(messages),
         {
             "read": read - started,

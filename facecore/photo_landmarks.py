@@ -51,6 +51,12 @@ RIGHT_EYE, LEFT_EYE = 0, 1
 """Detector keypoints of the subject's right eye (image left) and left eye."""
 MESH_RIGHT_EYE, MESH_LEFT_EYE = 33, 263
 """Mesh landmarks the second crop is levelled by (outer eye corners, as the graph's)."""
+FEATURE_TENSORS = ("p_re_lu_6", "p_re_lu_9")
+"""The landmarker's inner activation maps (48² × 32 and 24² × 64, after its second and third
+stages) that ``facecore.photo``'s learnt regression reads instead of the landmarks: they keep
+shape the landmarks lose (those lean towards the landmarker's mean face)."""
+FEATURE_CELLS = 6
+"""Each feature map is average-pooled to this many cells a side (6² × (32 + 64): 3,456 features)."""
 
 
 class PhotoError(InputError):
@@ -160,15 +166,34 @@ def _interpreter_class():
     return Interpreter
 
 
+def _with_outputs(content: bytes, names: tuple[str, ...]) -> bytes:
+    """A TFLite model (flatbuffer bytes) with the tensors ``names`` added to its outputs, after its
+    own: the interpreter keeps no intermediate tensor otherwise (its delegate fuses them away),
+    and the network is run once for both."""
+    import flatbuffers
+    from ai_edge_litert import schema_py_generated as schema
+
+    model = schema.ModelT.InitFromPackedBuf(bytearray(content), 0)
+    graph = model.subgraphs[0]
+    index = {tensor.name.decode(): k for k, tensor in enumerate(graph.tensors)}
+    graph.outputs = [*graph.outputs, *(index[name] for name in names)]
+    builder = flatbuffers.Builder(len(content) + 1024)
+    builder.Finish(model.Pack(builder), file_identifier=b"TFL3")
+    return bytes(builder.Output())
+
+
 class _Network:
     """One TFLite model with its input and output tensors (one thread: two run side by side in
-    the crowd's processes, and a 192² network gains little from a second core)."""
+    the crowd's processes, and a 192² network gains little from a second core), and any of its
+    inner tensors named in ``extra`` as further outputs."""
 
-    def __init__(self, asset: str):
+    def __init__(self, asset: str, extra: tuple[str, ...] = ()):
         from .reference import asset_path
 
         interpreter_class = _interpreter_class()
         content = asset_path(asset).read_bytes()
+        if extra:
+            content = _with_outputs(content, extra)
         self.interpreter = interpreter_class(model_content=content, num_threads=1)
         self.interpreter.allocate_tensors()
         self.input = self.interpreter.get_input_details()[0]["index"]
@@ -182,7 +207,7 @@ class _Network:
 
 @functools.cache
 def _networks() -> tuple[_Network, _Network]:
-    return _Network(DETECTOR), _Network(LANDMARKER)
+    return _Network(DETECTOR), _Network(LANDMARKER, FEATURE_TENSORS)
 
 
 @functools.cache
@@ -277,16 +302,24 @@ def _crop(image: np.ndarray, centre: np.ndarray, side: float, angle: float) -> t
 
 def _landmarks_in(
     image: np.ndarray, centre: np.ndarray, side: float, angle: float
-) -> tuple[np.ndarray, float]:
+) -> tuple[np.ndarray, float, np.ndarray]:
     _, landmarker = _networks()
     crop, affine = _crop(image, centre, side, angle)
-    raw, presence = landmarker(crop)
+    raw, presence, *inner = landmarker(crop)
     points = raw.reshape(-1, 3).astype(np.float64)
     xy = points[:, :2] @ affine[:, :2].T + affine[:, 2]
     # depth in the crop's pixels, as x and y are (the network's scale), then in the image's
     depth = points[:, 2] * side / LANDMARKER_SIZE
     probability = float(1.0 / (1.0 + np.exp(-float(presence.ravel()[0]))))
-    return np.c_[xy, depth], probability
+    return np.c_[xy, depth], probability, np.concatenate([_pooled(m) for m in inner])
+
+
+def _pooled(feature_map: np.ndarray) -> np.ndarray:
+    """An (n, n, c) activation map average-pooled to ``FEATURE_CELLS``² cells, flattened (row,
+    column, channel order): (FEATURE_CELLS² · c,) float32."""
+    size, channels = feature_map.shape[0] // FEATURE_CELLS, feature_map.shape[2]
+    cells = feature_map.reshape(FEATURE_CELLS, size, FEATURE_CELLS, size, channels)
+    return cells.mean(axis=(1, 3)).ravel()
 
 
 def _level_angle(right: np.ndarray, left: np.ndarray) -> float:
@@ -295,16 +328,33 @@ def _level_angle(right: np.ndarray, left: np.ndarray) -> float:
 
 def face_landmarks(image: np.ndarray, detection: Detection) -> tuple[np.ndarray, float]:
     """The 468 mesh landmarks (468, 3) float64 of a detected face: x, y in image pixels and a
-    relative depth in pixels (larger is farther), with the landmarker's presence probability.
+    relative depth in pixels (larger is farther), with the landmarker's presence probability
+    (:func:`face_mesh` without the inner features)."""
+    landmarks, presence, _ = face_mesh(image, detection)
+    return landmarks, presence
+
+
+def face_mesh(image: np.ndarray, detection: Detection) -> tuple[np.ndarray, float, np.ndarray]:
+    """The 468 mesh landmarks of a detected face, the landmarker's presence probability, and its
+    inner features on the same crop.
 
     The first crop comes from the detection (levelled by the eyes, 1.5 × the box); the second
     from the first pass's landmarks, as the graph tracks a face from frame to frame, which
     centres and levels the face better than the detector's coarse box.
+
+    Returns
+    -------
+    landmarks : (468, 3) float64
+        x, y in image pixels and a relative depth in pixels (larger is farther).
+    presence : float
+    features : (3456,) float32
+        The ``FEATURE_TENSORS`` on the second crop, each pooled (:func:`_pooled`), one after the
+        other.
     """
     box, points = detection.box, detection.keypoints
     centre = (box[:2] + box[2:]) / 2
     side = ROI_SCALE * max(box[2] - box[0], box[3] - box[1])
-    landmarks, _ = _landmarks_in(image, centre, side, _level_angle(points[RIGHT_EYE], points[LEFT_EYE]))
+    landmarks, _, _ = _landmarks_in(image, centre, side, _level_angle(points[RIGHT_EYE], points[LEFT_EYE]))
     angle = _level_angle(landmarks[MESH_RIGHT_EYE, :2], landmarks[MESH_LEFT_EYE, :2])
     # the landmarks' bounding box in the levelled frame, as the graph's rect from landmarks
     cos, sin = np.cos(angle), np.sin(angle)

@@ -7,7 +7,6 @@ import os
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 import facecore
 
@@ -77,11 +76,36 @@ def test_rendered_held_out_human_fits(reference):
     assert 12 < made.camera.yaw_pitch_roll[0] < 28
 
 
+def test_inner_features_leave_the_landmarks_as_they_were(astronaut):
+    """The landmarker's inner maps are read as extra outputs of the same run: its landmarks and
+    presence are bit for bit those of the shipped model, and the features are the maps pooled."""
+    from facecore.photo_landmarks import (
+        FEATURE_CELLS,
+        LANDMARKER,
+        _crop,
+        _Network,
+        _networks,
+        detect_faces,
+        face_landmarks,
+        face_mesh,
+    )
+
+    crop, _ = _crop(astronaut, np.array([250.0, 120.0]), 220.0, 0.1)
+    plain, extended = _Network(LANDMARKER)(crop), _networks()[1](crop)
+    assert len(plain) == 2 and len(extended) == 4
+    assert all(np.array_equal(a, b) for a, b in zip(plain, extended))
+    assert [m.shape for m in extended[2:]] == [(48, 48, 32), (24, 24, 64)]
+    detection = detect_faces(astronaut)[0]
+    landmarks, presence, features = face_mesh(astronaut, detection)
+    assert np.array_equal(face_landmarks(astronaut, detection)[0], landmarks) and presence > 0.9
+    assert features.shape == (FEATURE_CELLS**2 * (32 + 64),) and features.dtype == np.float32
+    assert np.isfinite(features).all() and features.std() > 0
+
+
 @pytest.mark.slow
 def test_learnt_regression_ends_the_fit(reference):
-    """The fit's weights are the learnt regression of the landmarks with their depths, which sees
-    only their shape (not the pose), and on renders of held-out humans it beats the 2-D path (the
-    fitted weights' linear correction)."""
+    """The fit's weights are the learnt regression of the landmarker's inner features, and on
+    renders of held-out humans it beats the 2-D path (the fitted weights' linear correction)."""
     from embody.render import render_portrait
     from facecore.dataset import HELD_OUT_SEED_BASE, identity_weights
     from facecore.photo import fit_landmarks, landmark_model
@@ -89,7 +113,7 @@ def test_learnt_regression_ends_the_fit(reference):
     from facecore.uvlayout import full_map
 
     model = landmark_model()
-    assert model.regression.shape == (468 * 3, 100) and model.template.shape == (468, 3)
+    assert model.regression.shape == (3456, 100)
     regressed, corrected = [], []
     for index, yaw in ((3, 0.0), (7, -20.0), (11, 20.0)):
         weights = identity_weights(1, HELD_OUT_SEED_BASE + index)
@@ -99,11 +123,7 @@ def test_learnt_regression_ends_the_fit(reference):
         )
         head = reference.identity_shapes(weights, head=True)[0]
         made = face_from_photo(render_portrait(truth, texture, yaw=yaw, head=head))
-        assert np.allclose(made.coefficients, model.regressed(made.landmarks))
-        # the same landmarks turned, scaled and moved give the same weights
-        turn = Rotation.from_euler("xyz", [10, -15, 5], degrees=True).as_matrix()
-        moved = 1.7 * made.landmarks @ turn.T + [40.0, -25.0, 3.0]
-        assert np.allclose(model.regressed(moved), made.coefficients, atol=1e-6)
+        assert np.allclose(made.coefficients, model.regressed(made.features))
         two_d, _, _ = fit_landmarks(made.landmarks[:, :2], made.image.shape[1::-1])
         diagonal = np.linalg.norm(np.ptp(truth, axis=0))
         regressed.append(aligned_error(made.face.vertices, truth) / diagonal)

@@ -15,13 +15,15 @@
   surface. The landmarker's points were 0.48 cm from the canonical mesh's on average.
 - ``correction`` (100, 100) float64: a ridge regression (``CORRECTION_RIDGE``) of the true
   identity weights on the fitted ones (``fit_landmarks(correct=False)``), over the first
-  ``CORRECTION_HUMANS`` training humans at each of ``YAWS``: what the fit uses without depths.
-- ``template`` (468, 3), ``regression`` (1404, 100) float32, ``regression_offset`` (100,): the
-  learnt regression the fit ends with. ``REGRESSION_HUMANS`` dataset humans after the
-  calibration's are rendered at each of ``YAWS``; the landmarker's 468 points with their depths
-  are similarity-aligned (3-D) to their mean shape (``template``), standardised, and the true
-  weights ridge-regressed on them. The ridge is chosen by 5-fold cross-validation grouped by
-  human (never one human in training and validation) on the mean aligned vertex error.
+  ``CORRECTION_HUMANS`` training humans at each of ``YAWS``: what the fit uses without features.
+- ``regression`` (3456, 100) float32, ``regression_offset`` (100,): the learnt regression the
+  fit ends with. ``REGRESSION_HUMANS`` dataset humans after the calibration's are rendered at
+  each of ``YAWS``; the landmarker's inner features on its second crop
+  (``facecore.photo_landmarks.face_mesh``: two activation maps, pooled) are standardised and the
+  true weights ridge-regressed on them. The ridge is chosen by 5-fold cross-validation grouped by
+  human (never one human in training and validation) on the mean aligned vertex error. The
+  out-of-fold weights also give the spread of the ratio ``facecore.photo.REGRESSION_RESIDUAL``
+  bounds (printed, not stored).
 - ``distance`` (468,) float64: how far each canonical vertex was from the registered reference (cm).
 - ``offset`` (468, 3) float64: the calibration's mean offset of each landmark (cm).
 - ``mirror`` (9409,) int64: each reference vertex's mirror partner (the nearest vertex to its
@@ -31,7 +33,7 @@
   the colour of what neither the photo nor its mirror shows.
 
 Run: ``xvfb-run -a python tools/make_photo_assets.py [--landmarks CACHE.npz]``. With
-``--landmarks``, the training renders' landmarks (human, yaw, landmarks, truth) are read from the
+``--landmarks``, the training renders' landmarks (human, yaw, landmarks, truth, features) are read from the
 file if it exists, else found and written there, so the regressions can be learnt again without
 rendering.
 """
@@ -63,7 +65,7 @@ CORRECTION_RIDGE = 3.0
 REGRESSION_HUMANS = 600
 """Dataset humans (after the calibration's; the correction's first ones among them) the regression
 is learnt from, each rendered at ``YAWS``."""
-RIDGES = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+RIDGES = (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)
 """The regression's ridge strengths tried (on standardised features), the best chosen by grouped
 cross-validation."""
 FOLDS = 5
@@ -145,11 +147,11 @@ def _render(reference, weights, index, yaw):
 
 def training_landmarks(reference, cache=None):
     """The landmarker's output on ``REGRESSION_HUMANS`` dataset humans after the calibration's, each
-    rendered at ``YAWS``: human index (n,), yaw (n,), landmarks (n, 468, 3), true weights (n, 100);
-    read from / written to ``cache`` if given."""
-    from facecore.photo_landmarks import detect_faces, face_landmarks
+    rendered at ``YAWS``: human index (n,), yaw (n,), landmarks (n, 468, 3), true weights (n, 100),
+    inner features (n, 3456) float32; read from / written to ``cache`` if given."""
+    from facecore.photo_landmarks import detect_faces, face_mesh
 
-    keys = ("human", "yaw", "landmarks", "truth")
+    keys = ("human", "yaw", "landmarks", "truth", "features")
     if cache is not None and Path(cache).exists():
         with np.load(cache) as data:
             return tuple(data[key] for key in keys)
@@ -160,7 +162,8 @@ def training_landmarks(reference, cache=None):
             image = _render(reference, every[index], index, yaw)
             faces = detect_faces(image)
             if faces:
-                rows.append((index, yaw, face_landmarks(image, faces[0])[0], every[index]))
+                landmarks, _, features = face_mesh(image, faces[0])
+                rows.append((index, yaw, landmarks, every[index], features))
     found = tuple(np.array(column) for column in zip(*rows))
     if cache is not None:
         np.savez(cache, **dict(zip(keys, found)))
@@ -197,20 +200,17 @@ def _ridge(features, truth, ridge):
     return coefficients, mean - middle @ coefficients
 
 
-def regression(reference, human, landmarks, truth):
-    """The regression of the true weights on the aligned landmarks (see the module's notes):
-    template, coefficients (on the aligned points, standardisation folded in), offset, and the
-    cross-validated ratio to the average face at each ridge."""
-    from facecore.photo import align_to, aligned_error
+def regression(reference, human, features, truth):
+    """The regression of the true weights on the landmarker's inner features (see the module's
+    notes): coefficients (standardisation folded in), offset, the ridge chosen, its
+    cross-validated ratio to the average face, the largest norm of its weights on the training
+    renders, and its out-of-fold weights (n, 100) at that ridge."""
+    from facecore.photo import aligned_error
 
-    template = landmarks[0] - landmarks[0].mean(axis=0)
-    template /= np.linalg.norm(template)
-    for _ in range(3):  # generalised Procrustes: align all, average, again
-        template = np.mean([align_to(points, template) for points in landmarks], axis=0)
-        template -= template.mean(axis=0)
-        template /= np.linalg.norm(template)
-    features = np.array([align_to(points, template).ravel() for points in landmarks])
+    features = features.astype(np.float64)
+    # a feature that never varies (a channel the activation always clips) carries nothing
     spread = features.std(axis=0)
+    spread[spread < 1e-8] = np.inf
     standard = features / spread
     humans = np.unique(human)
     fold_of = dict(zip(humans, np.random.default_rng(0).permutation(len(humans)) % FOLDS))
@@ -219,7 +219,7 @@ def regression(reference, human, landmarks, truth):
     true_faces = shapes(truth)
     diagonal = np.linalg.norm(np.ptp(true_faces, axis=1), axis=1)
     average = np.mean([aligned_error(reference.vertices, t) for t in true_faces] / diagonal)
-    scores = []
+    scores, held_out = [], []
     for ridge in RIDGES:
         predicted = np.empty_like(truth)
         for k in range(FOLDS):
@@ -228,10 +228,38 @@ def regression(reference, human, landmarks, truth):
             predicted[test] = standard[test] @ coefficients + offset
         error = np.mean([aligned_error(p, t) for p, t in zip(shapes(predicted), true_faces)] / diagonal)
         scores.append(error / average)
+        held_out.append(predicted)
         print(f"regression ridge {ridge:g}: cross-validated ratio to the average face {error / average:.3f}")
-    ridge = RIDGES[int(np.argmin(scores))]
-    coefficients, offset = _ridge(standard, truth, ridge)
-    return template, (coefficients / spread[:, None]).astype(np.float32), offset, ridge, min(scores)
+    best = int(np.argmin(scores))
+    coefficients, offset = _ridge(standard, truth, RIDGES[best])
+    reach = float(np.linalg.norm(standard @ coefficients + offset, axis=1).max())
+    coefficients = (coefficients / spread[:, None]).astype(np.float32)
+    return coefficients, offset, RIDGES[best], scores[best], reach, held_out[best]
+
+
+def residual_ratios(landmarks, weights):
+    """On the training renders (n, 468, 3), the ratio ``REGRESSION_RESIDUAL`` bounds: the
+    reprojection residual of given regression weights (n, 100) over the corrected fit's, both as
+    ``fit_landmarks`` ends them, with the just-written assets. (n,)"""
+    import dataclasses
+    from unittest import mock
+
+    from facecore import photo
+
+    photo.landmark_model.cache_clear()
+    model = photo.landmark_model()
+    # each render's weights passed as its features through an identity regression, never turned down
+    modes = weights.shape[1]
+    identity = dataclasses.replace(model, regression=np.eye(modes), regression_offset=np.zeros(modes))
+    size = (SIZE, SIZE)
+    with mock.patch.multiple(photo, REGRESSION_NORM=np.inf, REGRESSION_RESIDUAL=np.inf):
+        return np.array(
+            [
+                photo.fit_landmarks(found, size, model=identity, features=w)[2]
+                / photo.fit_landmarks(found, size, model=model)[2]
+                for found, w in zip(landmarks, weights)
+            ]
+        )
 
 
 def average_skin(reference):
@@ -266,15 +294,21 @@ if __name__ == "__main__":
         skin=average_skin(reference),
     )
     np.savez_compressed(target, **arrays)  # the correspondence the correction is learnt through
-    human, _, landmarks, truth = training_landmarks(reference, arguments.landmarks)
+    human, _, landmarks, truth, features = training_landmarks(reference, arguments.landmarks)
     arrays["correction"], renders = correction(human, landmarks, truth)
     print(f"correction learnt from {renders} renders")
-    template, coefficients, intercept, ridge, score = regression(reference, human, landmarks, truth)
-    arrays.update(template=template, regression=coefficients, regression_offset=intercept)
+    coefficients, intercept, ridge, score, reach, held_out = regression(reference, human, features, truth)
+    arrays.update(regression=coefficients, regression_offset=intercept)
     np.savez_compressed(target, **arrays)
+    ratios = residual_ratios(landmarks, held_out)
+    norms = np.linalg.norm(held_out, axis=1)
+    print(
+        f"out of fold: weights' norm at most {norms.max():.1f}; residual over the fit's: median "
+        f"{np.median(ratios):.2f}, 99th percentile {np.percentile(ratios, 99):.2f}"
+    )
     print(
         f"regression learnt from {len(human)} renders of {len(np.unique(human))} humans, ridge {ridge:g} "
-        f"(cross-validated ratio {score:.3f})"
+        f"(cross-validated ratio {score:.3f}); its weights' norm on them at most {reach:.1f}"
     )
     print(
         f"wrote {target} ({target.stat().st_size / 1e3:.0f} kB); canonical vertices from the registered "

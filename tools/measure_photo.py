@@ -131,7 +131,14 @@ if __name__ == "__main__":
         hopper = stream.name
     for name, photo in (("astronaut", data.astronaut()), ("hopper", hopper)):
         path, made = picture(photo, name, reference)
-        print(f"{path}: residual {100 * made.residual:.1f} %, pose {np.round(made.camera.yaw_pitch_roll, 1)}")
+        # which path the fit took: the feature regression, or (implausible there) the landmarks' own
+        regressed = landmark_model().regressed(made.features)
+        taken = np.allclose(made.coefficients, regressed)
+        print(
+            f"{path}: residual {100 * made.residual:.1f} %, pose {np.round(made.camera.yaw_pitch_roll, 1)}, "
+            f"regression's norm {np.linalg.norm(regressed):.1f} (taken: {taken}), "
+            f"weights' norm {np.linalg.norm(made.coefficients):.1f}"
+        )
     times = speed([data.astronaut(), hopper])
     print(
         f"\nspeed over {len(times)} fits: median {np.median(times):.3f} s, p90 {np.percentile(times, 90):.3f} s\n"
