@@ -8,7 +8,8 @@ would see a photo, except that no detector is asked where the face is (stylised 
 detectors): the face's 68 known landmarks, projected through the camera, give the rectangle
 dlib's frontal detector draws around a face (calibrated on renders of held-out humans, which the
 detector does find); dlib's 5-point shape predictor finds the eye corners and the base of the
-nose in it; ``dlib.get_face_chip`` cuts the aligned 150² chip (padding 0.25) and dlib's ResNet
+nose in it, run from 27 rectangles around that one and averaged (``steady``); dlib's chip
+geometry for those points cuts the aligned 150² chip (padding 0.25) and dlib's ResNet
 (``dlib_face_recognition_resnet_model_v1``) maps it to a 128-d descriptor, faces of one person
 lying within about 0.6 of each other.
 
@@ -114,11 +115,11 @@ class NetworkObserver:
     steady : bool
         Run the predictor from 27 rectangles around the calibrated one (``STEADY_SHIFTS`` ×
         ``STEADY_SHIFTS`` × ``STEADY_SIZES``) and cut the chip at the mean of their points, to
-        sub-pixel precision. One predictor run is a regression-tree cascade, piecewise constant
-        in the image: changes of 1e-4 cm move its points by a pixel and the descriptor by 0.03
-        (median; up to 0.05), about half the smallest level of network distance the evaluation
-        reports. Steadied, 0.012 (up to 0.016), for 10 ms more a face. Off by default: the
-        shipped results (docs/results.md) were measured without it.
+        sub-pixel precision (the default). One predictor run is a regression-tree cascade,
+        piecewise constant in the image: changes of 1e-4 cm move its points by a pixel and the
+        descriptor by 0.03 (median; up to 0.05), about half the smallest level of network
+        distance the evaluation reports. Steadied, 0.012 (up to 0.016), for 10 ms more a face.
+        ``False`` is one predictor run and dlib's own chip, as results before 2026-12-24 were made.
 
     Attributes
     ----------
@@ -137,7 +138,7 @@ class NetworkObserver:
     """
 
     def __init__(
-        self, reference: facecore.Reference | None = None, image_size: int = IMAGE_SIZE, steady: bool = False
+        self, reference: facecore.Reference | None = None, image_size: int = IMAGE_SIZE, steady: bool = True
     ):
         import pyvista as pv
 
@@ -347,7 +348,7 @@ class NetworkObserver:
 
     def _chip(self, image: np.ndarray, box: np.ndarray, points: np.ndarray) -> np.ndarray:
         dlib = self._dlib
-        if not self.steady:  # integer points: dlib's own chip, as the shipped results were made
+        if not self.steady:  # integer points: dlib's own chip
             shape = dlib.full_object_detection(
                 dlib.rectangle(*(round(v) for v in box)), [dlib.point(round(x), round(y)) for x, y in points]
             )
@@ -403,8 +404,15 @@ class NetworkObserver:
             "network": "dlib face_recognition_model_v1 (dlib_face_recognition_resnet_model_v1.dat), "
             "128-d descriptors; the pick is the nearest (Euclidean) descriptor, ties at random",
             "dlib": dlib.__version__,
-            "alignment": f"{SHAPE_PREDICTOR} in the rectangle of the projected landmarks "
-            f"(no detector), dlib.get_face_chip size {CHIP_SIZE}, padding {CHIP_PADDING}",
+            "alignment": (
+                f"{SHAPE_PREDICTOR} run from {len(STEADY_SHIFTS) ** 2 * len(STEADY_SIZES)} rectangles "
+                f"(shifts {list(STEADY_SHIFTS)} px, sizes {list(STEADY_SIZES)}) around the rectangle of the "
+                f"projected landmarks (no detector), the chip cut at their mean points to sub-pixel "
+                f"precision, size {CHIP_SIZE}, padding {CHIP_PADDING}"
+                if self.steady
+                else f"{SHAPE_PREDICTOR} in the rectangle of the projected landmarks "
+                f"(no detector), dlib.get_face_chip size {CHIP_SIZE}, padding {CHIP_PADDING}"
+            ),
             "render": {
                 "image_size": self.image_size,
                 "camera": f"perspective, {VIEW_ANGLE:g} degree view, {CAMERA_DISTANCE:g} cm in front of the "

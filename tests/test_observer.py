@@ -100,14 +100,15 @@ def test_the_steadied_predictor_shrinks_the_jitter_of_an_imperceptible_change(ne
     # 1e-4 cm: no shape change the network should see, yet the predictor's points jump a pixel.
     nudged = [face + 1e-4 * rng.standard_normal(face.shape) for face in faces for _ in range(3)]
     originals = [face for face in faces for _ in range(3)]
-    with NetworkObserver(reference, steady=True) as steady:
+    assert network.steady  # the default
+    with NetworkObserver(reference, steady=False) as single:
         jitter = {
             name: np.linalg.norm(seer.descriptors(np.stack(nudged)) - seer.descriptors(np.stack(originals)), axis=1)
-            for name, seer in (("single", network), ("steady", steady))
+            for name, seer in (("single", single), ("steady", network))
         }
-        again = steady.descriptors(np.stack(faces[:1] * 2))
+        again = single.descriptors(np.stack(faces[:1] * 2))
         assert np.array_equal(again[0], again[1])
-        moved = np.linalg.norm(steady.descriptor(faces[1]) - network.descriptor(faces[1]))
+        moved = np.linalg.norm(single.descriptor(faces[1]) - network.descriptor(faces[1]))
     print("jitter:", {name: np.round(j, 4) for name, j in jitter.items()})
     assert jitter["single"].mean() > 0.02
     assert jitter["steady"].mean() < 0.5 * jitter["single"].mean() and jitter["steady"].max() < 0.025

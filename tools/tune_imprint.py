@@ -114,15 +114,15 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--steady-network",
+        "--single-predictor",
         action="store_true",
-        help="the network observer's predictor run from 27 rectangles (NetworkObserver(steady=True))",
+        help="the network observer's predictor run once, as before 2026-12-24 (NetworkObserver(steady=False))",
     )
     arguments = parser.parse_args()
     model = facecore.load_model()
     reference = model.reference
     observer = evaluate.ProportionObserver.of_population(reference)
-    network = network_observer(reference, arguments.steady_network)
+    network = network_observer(reference, not arguments.single_predictor)
     humans = [held_out_human(reference, index) for index in TUNING_HUMANS]
     human_features = evaluate.proportions(np.stack([h[reference.landmarks] for h in humans]))
     human_descriptors = network.descriptors(np.stack(humans)) if network else None
