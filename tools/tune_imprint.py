@@ -37,17 +37,24 @@ THRESHOLDS = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0
 
 
 TUNING_HEADS = ("snoutx10k", "lugaru_rabbit", "gsimone_suzanne", "panda3d_panda_classic")
+HELD_OUT_HUMANS = range(0, 12)
+"""``--held-out``: the heads run's humans (the demo run has 0–29)."""
+HELD_OUT_DEMO_MESHES = ("cartoon", "alien")
+HELD_OUT_HEADS = ("frankie", "lugaru_wolf", "kivy_suzanne", "panda3d_panda")
+SWEPT_GAINS = (10.0, 6.0, 4.0, 3.0, 2.0, 1.0)
 HEADS = Path(__file__).resolve().parents[1] / "tests" / "heads"
 
 
-def styles(model) -> dict:
-    cartoon = canonical_face(facecore.demo_faces()[1], model.reference)
-    with importlib.resources.as_file(demo_mesh_path("goblin")) as path:
-        looks = {
-            "demo cartoon": cartoon.vertices,
-            "goblin mesh": facecore.prepare_file(path, model).face.vertices,
-        }
-    for name in TUNING_HEADS:
+def styles(model, held_out: bool = False) -> dict:
+    """The two demo styles, then the four creature heads, of the tuning split (or of the
+    held-out one: the demo cartoon and alien meshes and the other four heads)."""
+    looks = {}
+    if not held_out:
+        looks["demo cartoon"] = canonical_face(facecore.demo_faces()[1], model.reference).vertices
+    for name in HELD_OUT_DEMO_MESHES if held_out else ("goblin",):
+        with importlib.resources.as_file(demo_mesh_path(name)) as path:
+            looks[f"{name} mesh"] = facecore.prepare_file(path, model).face.vertices
+    for name in HELD_OUT_HEADS if held_out else TUNING_HEADS:
         path = next(p for p in (HEADS / name).iterdir() if p.stem == name and p.suffix in (".obj", ".glb"))
         looks[name] = facecore.prepare_file(path, model).face.vertices
     return looks
@@ -88,14 +95,17 @@ class RampedImprint:
         return self.imprint.gradients(t, out)
 
 
-def variants() -> dict:
+def variants(gains=SWEPT_GAINS, sweep_ends: bool = True) -> dict:
+    """The imprint at each of ``gains`` (the shipped one marked), and with ``sweep_ends`` also at
+    gain 0 and with the shipped gain ramped in."""
     shipped = imprinting.IMPRINT_GAIN
-    return {
-        f"imprint, gain {shipped:g} (shipped)": with_gain(shipped),
-        **{f"imprint, gain {gain:g}": with_gain(gain) for gain in (6.0, 4.0, 3.0, 2.0, 1.0)},
-        "imprint, gain 0 (uniform)": with_gain(0.0),
-        f"imprint, gain {shipped:g} ramped in from t = 0.9 to 0.6": with_gain(shipped, (0.9, 0.6)),
+    table = {
+        f"imprint, gain {gain:g}" + (" (shipped)" if gain == shipped else ""): with_gain(gain) for gain in gains
     }
+    if sweep_ends:
+        table["imprint, gain 0 (uniform)"] = with_gain(0.0)
+        table[f"imprint, gain {shipped:g} ramped in from t = 0.9 to 0.6"] = with_gain(shipped, (0.9, 0.6))
+    return table
 
 
 def network_observer(reference, steady: bool):
@@ -118,20 +128,29 @@ def main() -> None:
         action="store_true",
         help="the network observer's predictor run once, as before 2026-12-24 (NetworkObserver(steady=False))",
     )
+    parser.add_argument(
+        "--held-out",
+        action="store_true",
+        help="judge on the held-out split instead (humans 0–11, the demo cartoon and alien meshes, "
+        "frankie, lugaru_wolf, kivy_suzanne, panda3d_panda): to check a choice, never to make one",
+    )
+    parser.add_argument("--gains", type=float, nargs="+", help="only these gains (no gain 0 or ramp)")
     arguments = parser.parse_args()
     model = facecore.load_model()
     reference = model.reference
     observer = evaluate.ProportionObserver.of_population(reference)
     network = network_observer(reference, not arguments.single_predictor)
-    humans = [held_out_human(reference, index) for index in TUNING_HUMANS]
+    humans = [
+        held_out_human(reference, index) for index in (HELD_OUT_HUMANS if arguments.held_out else TUNING_HUMANS)
+    ]
     human_features = evaluate.proportions(np.stack([h[reference.landmarks] for h in humans]))
     human_descriptors = network.descriptors(np.stack(humans)) if network else None
-    looks = styles(model)
+    looks = styles(model, arguments.held_out)
     style_descriptors = network.descriptors(np.stack(list(looks.values()))) if network else None
     methods = {
         "linear interpolation": "linear",
         "deformation transfer": "transfer",
-        **variants(),
+        **(variants(arguments.gains, sweep_ends=False) if arguments.gains else variants()),
     }
     curves = {}
     for label, method in methods.items():
@@ -179,8 +198,8 @@ def main() -> None:
         print(f"measured {label}", file=sys.stderr)
     observers = ["proportion observer"] + (["network"] if network else [])
     for group, chosen in (
-        ("the demo cartoon and goblin", [0, 1]),
-        ("the four tuning creatures", [2, 3, 4, 5]),
+        ("the held-out cartoon and alien meshes" if arguments.held_out else "the demo cartoon and goblin", [0, 1]),
+        ("the four held-out creatures" if arguments.held_out else "the four tuning creatures", [2, 3, 4, 5]),
     ):
         measures = [("geometric distance", 0, lambda level: f"{100 * level:.2f} %")]
         if network:
